@@ -1,0 +1,1 @@
+"""Controller design layer (issue 4)."""

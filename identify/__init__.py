@@ -1,0 +1,1 @@
+"""Identification layer (issue 3)."""

@@ -1,0 +1,158 @@
+"""Compiled adaptive integration of the plant over a sampled, zero-order-held command.
+
+Embedded explicit Runge-Kutta pairs with first-same-as-last stage reuse and the standard
+step-size controller (Hairer, Norsett & Wanner, Solving ODEs I, 2nd ed., 1993, sec. II.4),
+compiled with numba:
+
+- ``"bs23"``: Bogacki & Shampine 3(2) (Appl. Math. Lett. 2, 1989; MATLAB's ode23), the
+  default: 3 new stages a step, and at the stand's 1 kHz the step is set by the sample
+  interval, not by accuracy, so the cheap pair is the fast one.
+- ``"dp45"``: Dormand & Prince 5(4) (J. Comp. Appl. Math. 6, 1980; MATLAB's ode45), for tight
+  tolerances.
+
+The command is held over each sample interval, so every interval boundary is a step
+boundary: the input's discontinuities are never stepped over, and the states come out exactly
+on the sample grid. Batches of parameter variants run in parallel threads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .layout import N_STATES
+from .model import rhs
+
+__all__ = ["integrate", "integrate_batch", "METHODS", "STATUS_OK", "STATUS_STEP_TOO_SMALL"]
+
+STATUS_OK = 0
+STATUS_STEP_TOO_SMALL = 1
+
+# Typical magnitudes of the states (stroke, rate, p1, p2, spool, spool rate): the absolute
+# tolerance of each state is rtol times its scale, so each is controlled in its own unit.
+STATE_SCALE = np.array([1.0, 1.0, 1.0e7, 1.0e7, 1.0, 100.0])
+
+
+def _tableau(a, b, b_low):
+    """(A, b, b - b_low, error exponent) as float arrays; the pair is FSAL (last row of A = b)."""
+    a = np.array(a, dtype=float)
+    b = np.array(b, dtype=float)
+    e = b - np.array(b_low, dtype=float)
+    return a, b, e
+
+
+_BS23 = _tableau(
+    [[0, 0, 0, 0], [1 / 2, 0, 0, 0], [0, 3 / 4, 0, 0], [2 / 9, 1 / 3, 4 / 9, 0]],
+    [2 / 9, 1 / 3, 4 / 9, 0], [7 / 24, 1 / 4, 1 / 3, 1 / 8])
+_DP45 = _tableau(
+    [[0, 0, 0, 0, 0, 0, 0],
+     [1 / 5, 0, 0, 0, 0, 0, 0],
+     [3 / 40, 9 / 40, 0, 0, 0, 0, 0],
+     [44 / 45, -56 / 15, 32 / 9, 0, 0, 0, 0],
+     [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0, 0, 0],
+     [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656, 0, 0],
+     [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0]],
+    [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0],
+    [5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
+# name -> (A, b, e, exponent 1/(low order + 1))
+METHODS = {"bs23": _BS23 + (1.0 / 3.0,), "dp45": _DP45 + (1.0 / 5.0,)}
+
+
+@njit(cache=True)
+def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, scale, out):
+    """Fill out[k] with the state at t = k dt; u[k] is held on [k dt, (k+1) dt).
+    Returns (status, accepted steps, rejected steps)."""
+    n = u.shape[0]
+    m = N_STATES
+    ns = b.shape[0]
+    y = y0.copy()
+    k = np.empty((ns, m))
+    tmp = np.empty(m)
+    out[0, :] = y
+    h = dt
+    h_min = dt * 1e-9
+    accepted = 0
+    rejected = 0
+    for i in range(n - 1):
+        uk = u[i]
+        rhs(y, uk, p, k[0])
+        t = 0.0
+        while t < dt:
+            last = t + h >= dt * (1.0 - 1e-12)
+            hs = dt - t if last else h
+            for st in range(1, ns):
+                for j in range(m):
+                    acc = y[j]
+                    for q in range(st):
+                        acc += hs * a[st, q] * k[q, j]
+                    tmp[j] = acc
+                rhs(tmp, uk, p, k[st])
+            # FSAL: the last stage was evaluated at the new solution, now in tmp.
+            err = 0.0
+            for j in range(m):
+                ej = 0.0
+                for q in range(ns):
+                    ej += e[q] * k[q, j]
+                sc = rtol * (scale[j] + max(abs(y[j]), abs(tmp[j])))
+                err += (hs * ej / sc) ** 2
+            err = np.sqrt(err / m)
+            if err <= 1.0:
+                accepted += 1
+                t = dt if last else t + hs
+                for j in range(m):
+                    y[j] = tmp[j]
+                    k[0, j] = k[ns - 1, j]
+                factor = 5.0 if err == 0.0 else min(5.0, 0.9 * err ** -expo)
+                # A step cut short by the interval end does not shrink the next one.
+                if not last or factor < 1.0 or hs * factor > h:
+                    h = hs * factor
+            else:
+                rejected += 1
+                h = hs * max(0.2, 0.9 * err ** -expo)
+                if h < h_min:
+                    out[i + 1:, :] = np.nan
+                    return STATUS_STEP_TOO_SMALL, accepted, rejected
+        out[i + 1, :] = y
+    return STATUS_OK, accepted, rejected
+
+
+def _method(name: str):
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise ValueError(f"unknown integration method {name!r}; expected one of {list(METHODS)}") from None
+
+
+def integrate(y0, u, dt, p, rtol, method="bs23"):
+    """States on the sample grid, shape (n, N_STATES), for the commands u (n,) [V] held over
+    each interval dt [s], from y0 (N_STATES,), with parameter vector p (N_PARAMS,).
+
+    Returns (states, status, accepted steps, rejected steps).
+    """
+    a, b, e, expo = _method(method)
+    out = np.empty((len(u), N_STATES))
+    status, acc, rej = _integrate_one(np.asarray(y0, float), np.asarray(u, float), float(dt),
+                                      np.asarray(p, float), float(rtol), a, b, e, expo,
+                                      STATE_SCALE, out)
+    return out, status, acc, rej
+
+
+@njit(cache=True, parallel=True)
+def _batch(y0s, us, dt, ps, rtol, a, b, e, expo, scale):
+    nv = ps.shape[0]
+    out = np.empty((nv, us.shape[1], N_STATES))
+    status = np.zeros(nv, dtype=np.int64)
+    for j in prange(nv):
+        st, _, _ = _integrate_one(y0s[j], us[j], dt, ps[j], rtol, a, b, e, expo, scale, out[j])
+        status[j] = st
+    return out, status
+
+
+def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
+    """A batch of variants in parallel threads: y0s (v, N_STATES), us (v, n), ps (v, N_PARAMS).
+
+    Returns (states (v, n, N_STATES), status (v,)).
+    """
+    a, b, e, expo = _method(method)
+    return _batch(np.ascontiguousarray(y0s, float), np.ascontiguousarray(us, float), float(dt),
+                  np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, STATE_SCALE)
