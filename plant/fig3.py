@@ -2,8 +2,8 @@
 
 The paper's parameters are ``l_AC = 4 m``, ``tau = 70 deg``, ``Delta S = 1.2 m``,
 ``l_CB = 3 m``, ``l_CD = 5 m``, ``A_1 = 1.14e-3 m^2``, ``Q_1 = 0.33e-3 m^3/s``, ``t = 10 s``;
-the default parameter file carries that geometry with ``stroke_min_m = 2.0458`` (the paper
-does not print S_ABmin).
+the default parameter file carries that geometry with ``stroke_min_m = 1.40`` (the paper
+does not print S_ABmin; see ``paper.toml`` for the choice).
 
 Inconsistency of the printed data
 ---------------------------------
@@ -14,9 +14,11 @@ m^3/s). The table takes the constant-speed reading of eq 4 and stops at the stro
 :func:`fig3_traverse_time_s` gives the time it takes, and the table carries it in
 ``table.attrs["traverse_time_s"]``.
 
-With the default ``stroke_min_m`` the transmission angle phi passes 90 deg at mid-stroke,
-where ``d alpha1 / dS = cot(phi) / S`` changes sign: alpha1 falls from 23.1 deg to 21.4 deg and
-rises again to 22.5 deg, so the curves against alpha1 fold back. The table is ordered by time.
+``d alpha1 / dS = cot(phi) / S`` changes sign where the transmission angle phi passes 90 deg
+(S = sqrt(l_AC^2 - l_BC^2) = 2.6458 m): a stroke across that point would make the curves
+against alpha1 fold back. The default stroke (1.40..2.60 m) lies below it, so alpha1 falls
+monotonically, from 33.1 deg to 21.4 deg, and each curve is single-valued. The table is
+ordered by time.
 
 >>> from tlw.plant.params import load_params
 >>> table = fig3_table(load_params().geometry)
@@ -112,7 +114,7 @@ def fig3_table(geometry: Geometry, flow_m3_per_s: float = 0.33e-3, area_m2: floa
     >>> from tlw.plant.params import load_params
     >>> t = fig3_table(load_params().geometry, n_points=3)
     >>> t["stroke_m"].round(4).tolist(), t["v_D_m_per_s"].round(4).tolist()
-    ([2.0458, 2.6458, 3.2458], [0.4957, 0.4825, 0.4906])
+    ([1.4, 2.0, 2.6], [0.6031, 0.4983, 0.4825])
     """
     if isinstance(n_points, bool) or not isinstance(n_points, numbers.Integral) or n_points < 2:
         raise ParameterError(f"n_points: expected an integer >= 2, got {n_points!r}")

@@ -10,9 +10,11 @@ compiled with numba:
 - ``"dp45"``: Dormand & Prince 5(4) (J. Comp. Appl. Math. 6, 1980; MATLAB's ode45), for tight
   tolerances.
 
-The command is held over each sample interval, so every interval boundary is a step
-boundary: the input's discontinuities are never stepped over, and the states come out exactly
-on the sample grid. Batches of parameter variants run in parallel threads.
+The command is held over each sample interval, and every change of the command is a step
+boundary: its discontinuities are never stepped over. ``bs23`` steps across the samples of a
+run of equal commands and reads them off each step's cubic Hermite interpolant (third order,
+the pair's own); ``dp45`` stops at every sample. Batches of parameter variants run in parallel
+threads.
 """
 
 from __future__ import annotations
@@ -54,13 +56,17 @@ _DP45 = _tableau(
      [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0]],
     [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0],
     [5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
-# name -> (A, b, e, exponent 1/(low order + 1))
-METHODS = {"bs23": _BS23 + (1.0 / 3.0,), "dp45": _DP45 + (1.0 / 5.0,)}
+# name -> (A, b, e, exponent 1/(low order + 1), steps across samples)
+METHODS = {"bs23": _BS23 + (1.0 / 3.0, True), "dp45": _DP45 + (1.0 / 5.0, False)}
 
 
 @njit(cache=True)
-def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, scale, out):
+def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, span, scale, out):
     """Fill out[k] with the state at t = k dt; u[k] is held on [k dt, (k+1) dt).
+
+    With ``span`` a run of equal commands is one integration: steps cross the samples inside
+    the run, which are read off the cubic Hermite interpolant of each step (third order, the
+    order of bs23). Without it every sample interval is stepped to exactly.
     Returns (status, accepted steps, rejected steps)."""
     n = u.shape[0]
     m = N_STATES
@@ -73,37 +79,59 @@ def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, scale, out):
     h_min = dt * 1e-9
     accepted = 0
     rejected = 0
-    for i in range(n - 1):
+    i = 0
+    while i < n - 1:
         uk = u[i]
+        j = i + 1
+        if span:
+            while j < n - 1 and u[j] == uk:
+                j += 1
+        t_end = (j - i) * dt
+        next_out = i + 1
         rhs(y, uk, p, k[0])
         t = 0.0
-        while t < dt:
-            last = t + h >= dt * (1.0 - 1e-12)
-            hs = dt - t if last else h
+        while t < t_end:
+            last = t + h >= t_end - 1e-12 * dt
+            hs = t_end - t if last else h
             for st in range(1, ns):
-                for j in range(m):
-                    acc = y[j]
+                for c in range(m):
+                    acc = y[c]
                     for q in range(st):
-                        acc += hs * a[st, q] * k[q, j]
-                    tmp[j] = acc
+                        acc += hs * a[st, q] * k[q, c]
+                    tmp[c] = acc
                 rhs(tmp, uk, p, k[st])
             # FSAL: the last stage was evaluated at the new solution, now in tmp.
             err = 0.0
-            for j in range(m):
-                ej = 0.0
+            for c in range(m):
+                ec = 0.0
                 for q in range(ns):
-                    ej += e[q] * k[q, j]
-                sc = rtol * (scale[j] + max(abs(y[j]), abs(tmp[j])))
-                err += (hs * ej / sc) ** 2
+                    ec += e[q] * k[q, c]
+                sc = rtol * (scale[c] + max(abs(y[c]), abs(tmp[c])))
+                err += (hs * ec / sc) ** 2
             err = np.sqrt(err / m)
             if err <= 1.0:
                 accepted += 1
-                t = dt if last else t + hs
-                for j in range(m):
-                    y[j] = tmp[j]
-                    k[0, j] = k[ns - 1, j]
+                t_new = t_end if last else t + hs
+                # Samples strictly inside the step, from the Hermite interpolant.
+                while next_out < j and (next_out - i) * dt < t_new - 1e-12 * dt:
+                    th = ((next_out - i) * dt - t) / hs
+                    h00 = (1.0 + 2.0 * th) * (1.0 - th) ** 2
+                    h10 = th * (1.0 - th) ** 2
+                    h01 = th * th * (3.0 - 2.0 * th)
+                    h11 = th * th * (th - 1.0)
+                    for c in range(m):
+                        out[next_out, c] = (h00 * y[c] + h01 * tmp[c]
+                                            + hs * (h10 * k[0, c] + h11 * k[ns - 1, c]))
+                    next_out += 1
+                t = t_new
+                for c in range(m):
+                    y[c] = tmp[c]
+                    k[0, c] = k[ns - 1, c]
+                if next_out < j and abs((next_out - i) * dt - t) <= 1e-12 * dt:
+                    out[next_out, :] = y
+                    next_out += 1
                 factor = 5.0 if err == 0.0 else min(5.0, 0.9 * err ** -expo)
-                # A step cut short by the interval end does not shrink the next one.
+                # A step cut short by the run's end does not shrink the next one.
                 if not last or factor < 1.0 or hs * factor > h:
                     h = hs * factor
             else:
@@ -112,7 +140,8 @@ def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, scale, out):
                 if h < h_min:
                     out[i + 1:, :] = np.nan
                     return STATUS_STEP_TOO_SMALL, accepted, rejected
-        out[i + 1, :] = y
+        out[j, :] = y
+        i = j
     return STATUS_OK, accepted, rejected
 
 
@@ -129,21 +158,21 @@ def integrate(y0, u, dt, p, rtol, method="bs23"):
 
     Returns (states, status, accepted steps, rejected steps).
     """
-    a, b, e, expo = _method(method)
+    a, b, e, expo, span = _method(method)
     out = np.empty((len(u), N_STATES))
     status, acc, rej = _integrate_one(np.asarray(y0, float), np.asarray(u, float), float(dt),
-                                      np.asarray(p, float), float(rtol), a, b, e, expo,
+                                      np.asarray(p, float), float(rtol), a, b, e, expo, span,
                                       STATE_SCALE, out)
     return out, status, acc, rej
 
 
 @njit(cache=True, parallel=True)
-def _batch(y0s, us, dt, ps, rtol, a, b, e, expo, scale):
+def _batch(y0s, us, dt, ps, rtol, a, b, e, expo, span, scale):
     nv = ps.shape[0]
     out = np.empty((nv, us.shape[1], N_STATES))
     status = np.zeros(nv, dtype=np.int64)
     for j in prange(nv):
-        st, _, _ = _integrate_one(y0s[j], us[j], dt, ps[j], rtol, a, b, e, expo, scale, out[j])
+        st, _, _ = _integrate_one(y0s[j], us[j], dt, ps[j], rtol, a, b, e, expo, span, scale, out[j])
         status[j] = st
     return out, status
 
@@ -153,6 +182,6 @@ def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
 
     Returns (states (v, n, N_STATES), status (v,)).
     """
-    a, b, e, expo = _method(method)
+    a, b, e, expo, span = _method(method)
     return _batch(np.ascontiguousarray(y0s, float), np.ascontiguousarray(us, float), float(dt),
-                  np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, STATE_SCALE)
+                  np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, span, STATE_SCALE)

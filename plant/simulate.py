@@ -17,6 +17,7 @@ chain, which is what the identification layer reads.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -31,7 +32,7 @@ from .params import PlantParams
 
 __all__ = ["SimulationResult", "simulate", "simulate_batch", "DEFAULT_RTOL"]
 
-DEFAULT_RTOL = 1e-6
+DEFAULT_RTOL = 1e-7
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -49,22 +50,51 @@ class SimulationResult:
     time_s : (n,) sample instants [s]
     command_V : (n,) valve command held from each instant on [V]
     states : (n, 6) stroke [m], stroke rate [m/s], p1, p2 [Pa gauge], spool opening, its rate
-    outputs : (n, 7) the algebraic outputs named by ``OUTPUT_NAMES`` of :mod:`tlw.plant.model`
-    stroke_accel_m_per_s2 : (n,) stroke acceleration [m/s^2]
-    rod_force_N : (n,) force the rod passes to the link at B (hydraulic force less the piston's
-        friction and inertia) [N]
-    kinematics : the end point and link angles along the run (eqs 6-22)
+    params, settings : the parameter set and the integrator's settings and statistics
+
+    The derived signals (flows, acceleration, rod force, kinematics of D) are computed on
+    first access, so a run costs only its integration unless they are asked for.
     """
 
     time_s: np.ndarray
     command_V: np.ndarray
     states: np.ndarray
-    outputs: np.ndarray
-    stroke_accel_m_per_s2: np.ndarray
-    rod_force_N: np.ndarray
-    kinematics: KinematicState
     params: PlantParams
     settings: dict = field(default_factory=dict)
+
+    @cached_property
+    def _along(self) -> tuple[np.ndarray, np.ndarray]:
+        dys, outs = along_trajectory(np.asarray(self.states), np.asarray(self.command_V), pack(self.params))
+        return _readonly(dys), _readonly(outs)
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """(n, 7) the algebraic outputs named by ``OUTPUT_NAMES`` of :mod:`tlw.plant.model`."""
+        return self._along[1]
+
+    @property
+    def stroke_accel_m_per_s2(self) -> np.ndarray:
+        """(n,) stroke acceleration [m/s^2]."""
+        return self._along[0][:, 1]
+
+    @cached_property
+    def rod_force_N(self) -> np.ndarray:
+        """(n,) force the rod passes to the link at B: the hydraulic force less the piston's
+        friction and inertia [N]."""
+        c = self.params.cylinder
+        rate = self.states[:, 1]
+        hydraulic = c.area_1_m2 * self.states[:, 2] - c.area_2_m2 * self.states[:, 3]
+        friction = (c.viscous_friction_N_s_per_m * rate
+                    + c.coulomb_friction_N * np.tanh(rate / c.coulomb_velocity_m_per_s))
+        return _readonly(hydraulic - friction - c.piston_mass_kg * self.stroke_accel_m_per_s2)
+
+    @cached_property
+    def kinematics(self) -> KinematicState:
+        """The end point and link angles along the run (eqs 6-22)."""
+        g = self.params.geometry
+        margin = 0.01 * g.delta_stroke_m   # the end-stop penetration stays far inside this
+        stroke = np.clip(self.states[:, 0], g.stroke_min_m - margin, g.stroke_max_m + margin)
+        return solve_kinematics(g, stroke, self.states[:, 1], self.stroke_accel_m_per_s2)
 
     @property
     def stroke_m(self) -> np.ndarray:
@@ -159,23 +189,6 @@ def _check_method(method: str, rtol: float) -> None:
         raise ParameterError(f"rtol: expected a value in [1e-13, 1e-2], got {rtol}")
 
 
-def _result(params, time_s, u, states, settings) -> SimulationResult:
-    pv = pack(params)
-    dys, outs = along_trajectory(states, u, pv)
-    accel = dys[:, 1]
-    c = params.cylinder
-    rate = states[:, 1]
-    hydraulic = c.area_1_m2 * states[:, 2] - c.area_2_m2 * states[:, 3]
-    friction = (c.viscous_friction_N_s_per_m * rate
-                + c.coulomb_friction_N * np.tanh(rate / c.coulomb_velocity_m_per_s))
-    rod_force = hydraulic - friction - c.piston_mass_kg * accel
-    g = params.geometry
-    kin = solve_kinematics(g, np.clip(states[:, 0], g.stroke_min_m - 0.01 * g.delta_stroke_m,
-                                      g.stroke_max_m + 0.01 * g.delta_stroke_m), rate, accel)
-    return SimulationResult(_readonly(time_s), _readonly(u), _readonly(states), _readonly(outs),
-                            _readonly(accel), _readonly(rod_force), kin, params, settings)
-
-
 def simulate(params: PlantParams, command_V, *, sample_rate_Hz: float | None = None,
              initial=None, initial_stroke_m: float | None = None, rtol: float = DEFAULT_RTOL,
              method: str = "bs23") -> SimulationResult:
@@ -200,7 +213,8 @@ def simulate(params: PlantParams, command_V, *, sample_rate_Hz: float | None = N
         raise ParameterError(f"integration failed: step size underflow (rtol {rtol}, method {method})")
     settings = {"sample_rate_Hz": rate, "rtol": rtol, "method": method, "steps": int(accepted),
                 "rejected_steps": int(rejected)}
-    return _result(params, np.arange(u.size) / rate, u, states, settings)
+    return SimulationResult(_readonly(np.arange(u.size) / rate), _readonly(u), _readonly(states),
+                            params, settings)
 
 
 def simulate_batch(variants: list[PlantParams], command_V, *, sample_rate_Hz: float | None = None,

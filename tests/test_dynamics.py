@@ -149,10 +149,12 @@ def test_gravity_equilibrium():
          .replace("cylinder", leakage_resistance_Pa_s_per_m3=1e25))
     y0 = steady_state(PARAMS, 2.0, 0.0).state()
     # The regularised Coulomb friction (slope SE_q / v_c) makes the last approach an
-    # overdamped creep with a time constant of about 1.6 s: run 25 s.
+    # overdamped creep with a time constant of about 1.6 s: run 25 s. The velocity that is
+    # left is the integrator's absolute tolerance (rtol x 1 m/s); the friction it leaves,
+    # SE_q tanh(v / v_c) < 0.1 N, is far below the 1e-4 of the load checked below.
     r = simulate(p, np.zeros(25000), initial=y0, rtol=1e-8)
     s = r.stroke_m[-1]
-    assert abs(r.stroke_rate_m_per_s[-1]) < 1e-8
+    assert abs(r.stroke_rate_m_per_s[-1]) < 1e-7
     kin = solve_kinematics(p.geometry, s)
     lever = p.geometry.l_bc_m * math.sin(float(kin.phi))
     torque = p.link.gravity_moment_N_m - 400.0 * GRAVITY_M_PER_S2 * p.geometry.l_cd_m * math.cos(float(kin.alpha3))

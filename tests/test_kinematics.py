@@ -361,9 +361,10 @@ def test_fig3_table_covers_the_stroke_at_constant_speed():
     k3 = stroke_ratios(PAPER, table["stroke_m"].to_numpy()).k3
     np.testing.assert_allclose(table["v_D_m_per_s"], PAPER.l_cd_m * k3 * rate, rtol=1e-12)
     np.testing.assert_allclose(table["alpha1_deg"], np.degrees(table["alpha1_rad"]), rtol=1e-15)
-    # alpha1 is smallest where phi = 90 deg, S = sqrt(l_AC^2 - l_BC^2): it folds back.
-    s_min_alpha1 = table["stroke_m"].iloc[int(np.argmin(table["alpha1_rad"]))]
-    assert s_min_alpha1 == pytest.approx(math.sqrt(7.0), abs=PAPER.delta_stroke_m / 200)
+    # alpha1 is stationary where phi = 90 deg, S = sqrt(l_AC^2 - l_BC^2); the default stroke
+    # lies below that point, so alpha1 falls monotonically and Fig. 3 is single-valued.
+    assert PAPER.stroke_max_m < math.sqrt(7.0)
+    assert np.all(np.diff(table["alpha1_rad"]) < 0)
 
 
 @pytest.mark.parametrize("kw, match", [({"n_points": 1}, "n_points"),

@@ -1,0 +1,109 @@
+"""Benchmarks of the workbench: one JSON line per benchmark on stdout.
+
+    python benchmarks/run.py            # all
+    python benchmarks/run.py --only simulate
+
+Each line has the figure, the peer's figure measured in the same run, their ratio, and the
+target from the issue. Times are wall-clock seconds, best of several repetitions (after a
+warm-up run that loads the compiled code); single-run benchmarks pin numba to one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from reference_model import simulate_reference  # noqa: E402
+
+from tlw.plant import load_params  # noqa: E402
+from tlw.plant.experiments import default_excitation  # noqa: E402
+from tlw.plant.operating import steady_state  # noqa: E402
+from tlw.plant.simulate import DEFAULT_RTOL, simulate, simulate_batch  # noqa: E402
+
+
+def _best(fn, repeat: int) -> tuple[float, object]:
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def _emit(record: dict) -> None:
+    print(json.dumps(record, allow_nan=False), flush=True)
+
+
+def _scenarios(params):
+    """10 s at 1 kHz: a 0.5 V step from the holding state, and the stand's PRBS."""
+    n = 10001
+    step = np.zeros(n)
+    step[500:] = 0.5
+    prbs = default_excitation("prbs", 10.0, seed=1).command_V
+    return {"step": (step, 1.6), "prbs": (np.asarray(prbs), 2.0)}
+
+
+def bench_simulate(params) -> None:
+    """Simulator vs solve_ivp(LSODA) with a Python right-hand side of the same model."""
+    for name, (u, s0) in _scenarios(params).items():
+        y0 = steady_state(params, s0, 0.0).state()
+        simulate(params, u, initial=y0)  # warm-up: load the compiled code
+        t_ours, ours = _best(lambda: simulate(params, u, initial=y0), 7)
+        t_peer, peer = _best(lambda: simulate_reference(params, u, 1000.0, y0[:4], rtol=DEFAULT_RTOL), 2)
+        ref = np.asarray(peer)
+        diff = np.abs(np.asarray(ours.states[:, :4]) - ref) / np.ptp(ref, axis=0)
+        _emit({"benchmark": f"simulate_10s_1kHz_{name}", "unit": "s", "figure": t_ours,
+               "peer": f"scipy solve_ivp LSODA, Python RHS (benchmarks/reference_model.py), "
+                       f"same rtol {DEFAULT_RTOL:g}",
+               "peer_figure": t_peer, "ratio_peer_over_ours": t_peer / t_ours,
+               "max_rel_difference": float(diff.max()), "target": "<= 0.020 s, ratio >= 15, difference <= 1e-4",
+               "steps": ours.settings["steps"]})
+
+
+def bench_batch(params) -> None:
+    """1,000 variants of load mass, friction and supply pressure, 10 s each, both cores."""
+    rng = np.random.default_rng(0)
+    n_var = 1000
+    variants = []
+    for _ in range(n_var):
+        p = params.with_load(payload_kg=float(rng.uniform(0.0, 300.0)))
+        p = p.replace("cylinder", coulomb_friction_N=float(rng.uniform(500.0, 1500.0)),
+                      viscous_friction_N_s_per_m=float(rng.uniform(500.0, 2000.0)))
+        p = p.replace("supply", supply_pressure_Pa=float(rng.uniform(8e6, 12e6)))
+        variants.append(p)
+    u = _scenarios(params)["prbs"][0]
+    simulate_batch(variants[:4], u, initial_stroke_m=2.0)  # warm-up
+    t_batch, states = _best(lambda: simulate_batch(variants, u, initial_stroke_m=2.0), 2)
+    sub = variants[:50]
+    t_serial, _ = _best(lambda: [simulate(v, u, initial_stroke_m=2.0) for v in sub], 1)
+    t_serial *= n_var / len(sub)
+    _emit({"benchmark": "batch_1000_variants_10s", "unit": "s", "figure": t_batch,
+           "peer": "the same variants one after another with simulate() (50 timed, scaled to 1000)",
+           "peer_figure": t_serial, "ratio_peer_over_ours": t_serial / t_batch,
+           "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
+           "finite": bool(np.isfinite(states).all()), "target": "<= 10 s on 2 cores"})
+
+
+BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", choices=sorted(BENCHMARKS), action="append")
+    args = parser.parse_args(argv)
+    params = load_params()
+    for name in args.only or list(BENCHMARKS):
+        BENCHMARKS[name](params)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,115 @@
+"""Files the plant layer writes for people: figure reproductions and stand experiments.
+
+Every writer checks all its targets first (no overwrite without ``force``), writes each file
+atomically, and returns a JSON-able summary naming the files.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write_group, check_output_path
+from .experiments import default_excitation, run_experiment
+from .fig3 import fig3_stroke_rate_m_per_s, fig3_table, fig3_traverse_time_s, plot_fig3
+from .paper_figures import plot_fig5, plot_fig6, step_response_summary, step_response_table
+from .params import PlantParams
+from .plots import figure_png, plot_stand_frame
+from .standdata import write_stand_csv
+
+__all__ = ["write_fig3", "write_fig56", "write_experiment", "write_examples", "EXAMPLE_SET"]
+
+
+def _csv_text(frame) -> str:
+    buf = io.StringIO()
+    frame.to_csv(buf, index=False, float_format="%.10g")
+    return buf.getvalue()
+
+
+def _json_text(payload: dict) -> str:
+    return json.dumps(payload, indent=2, allow_nan=False) + "\n"
+
+
+def write_fig3(params: PlantParams, out_dir: Path, *, force: bool = False) -> dict:
+    """fig3.png, fig3.csv (the table) and fig3.json (summary) in ``out_dir``."""
+    table = fig3_table(params.geometry)
+    files = {out_dir / "fig3.png": None, out_dir / "fig3.csv": None, out_dir / "fig3.json": None}
+    summary = {
+        "figure": "Fig. 3",
+        "stroke_rate_m_per_s": fig3_stroke_rate_m_per_s(),
+        "traverse_time_s": fig3_traverse_time_s(params.geometry),
+        "alpha1_deg_range": [float(table["alpha1_deg"].min()), float(table["alpha1_deg"].max())],
+        "r_D_m_range": [float(table["r_D_m"].min()), float(table["r_D_m"].max())],
+        "v_D_m_per_s_range": [float(table["v_D_m_per_s"].min()), float(table["v_D_m_per_s"].max())],
+        "a_D_m_per_s2_range": [float(table["a_D_m_per_s2"].min()), float(table["a_D_m_per_s2"].max())],
+        "files": [str(p) for p in files],
+    }
+    contents = [figure_png(plot_fig3(table)), _csv_text(table), _json_text(summary)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_group(dict(zip(files, contents)), force=force)
+    return summary
+
+
+def write_fig56(params: PlantParams, out_dir: Path, *, command_V: float = 10.0,
+                force: bool = False) -> dict:
+    """fig5.png, fig6.png, fig56.csv and fig56.json in ``out_dir``."""
+    table = step_response_table(params, command_V=command_V)
+    names = ("fig5.png", "fig6.png", "fig56.csv", "fig56.json")
+    paths = [out_dir / n for n in names]
+    summary = {"figure": "Figs. 5-6", "command_V": command_V,
+               "step_time_s": table.attrs["step_time_s"], "figures": step_response_summary(table),
+               "files": [str(p) for p in paths]}
+    contents = [figure_png(plot_fig5(table)), figure_png(plot_fig6(table)), _csv_text(table),
+                _json_text(summary)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_group(dict(zip(paths, contents)), force=force)
+    return summary
+
+
+def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_path: Path, *,
+                     seed: int = 0, initial_stroke_m: float | None = None,
+                     sample_rate_Hz: float | None = None, noise: bool = True, force: bool = False,
+                     **overrides) -> dict:
+    """Simulate one stand experiment; write its stand-data CSV and a plot beside it (.png)."""
+    csv_path = Path(csv_path)
+    png_path = csv_path.with_suffix(".png")
+    for path in (csv_path, png_path):
+        check_output_path(path, force=force)
+    rate = params.stand.sample_rate_Hz if sample_rate_Hz is None else sample_rate_Hz
+    excitation = default_excitation(signal, duration_s, seed=seed, sample_rate_Hz=rate,
+                                    command_max_V=params.valve.command_max_V, **overrides)
+    data, result = run_experiment(params, excitation, seed=seed, initial_stroke_m=initial_stroke_m,
+                                  noise=noise)
+    title = f"{signal}, seed {seed}, payload {params.load.payload_kg:g} kg"
+    png = figure_png(plot_stand_frame(data.frame, title))
+    write_stand_csv(csv_path, data, force=force)
+    atomic_write_group({png_path: png}, force=force)
+    return {"signal": signal, "seed": seed, "samples": int(len(data.frame)),
+            "sample_rate_Hz": rate, "payload_kg": params.load.payload_kg,
+            "stroke_min_m": float(np.min(result.stroke_m)), "stroke_max_m": float(np.max(result.stroke_m)),
+            "min_pressure_Pa": float(np.min(result.states[:, 2:4])),
+            "files": [str(csv_path), str(png_path)]}
+
+
+# The bundled experiments: every signal at three payloads (0, 150, 300 kg at D), 10 s at 1 kHz.
+EXAMPLE_SET = [(signal, payload) for payload in (0.0, 150.0, 300.0)
+               for signal in ("step", "multisine", "prbs", "aprbs")]
+EXAMPLE_DURATION_S = 10.0
+
+
+def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -> list[str]:
+    """Regenerate the example experiments of ``data/`` (the command is ``tlw examples``)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    targets = [out_dir / f"{signal}_payload{int(m)}kg.csv" for signal, m in EXAMPLE_SET]
+    for path in targets:
+        check_output_path(path, force=force)
+        check_output_path(path.with_suffix(".png"), force=force)
+    files = []
+    for seed, ((signal, payload), path) in enumerate(zip(EXAMPLE_SET, targets), start=1):
+        summary = write_experiment(params.with_load(payload_kg=payload), signal, EXAMPLE_DURATION_S,
+                                   path, seed=seed, force=force)
+        files += summary["files"]
+    return files

@@ -1,0 +1,215 @@
+"""The ``tlw`` command line: each subcommand parses its arguments and calls one public function.
+
+Exit status: 0 success, 2 bad usage or bad input (one line on stderr, no traceback),
+130 interrupted. ``--json`` puts one machine-readable JSON object on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["main", "build_parser"]
+
+EXAMPLES = """examples:
+  tlw kinematics --stroke 2.0 --stroke-rate 0.29 --json
+  tlw fig3 --out out/fig3
+  tlw fig56 --out out/fig56
+  tlw simulate --signal prbs --duration 10 --seed 1 --out run.csv
+  tlw linearise --stroke 2.0 --command 1.0 --json
+  tlw pipeline --out out
+"""
+
+
+class UsageError(Exception):
+    """A bad argument or input: reported in one line, exit status 2."""
+
+
+def _add_params(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", metavar="FILE", help="parameter file (TOML); default: the paper's set")
+
+
+def _add_out(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--out", required=True, metavar="PATH", help=what)
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tlw", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES,
+        description="System identification and control design for electrohydraulic positioning "
+                    "systems: the planar two-link manipulator of the seed paper.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("kinematics", help="positions, velocities, accelerations of B and D (eqs 1-22)")
+    p.add_argument("--stroke", type=float, required=True, metavar="S", help="stroke S_AB [m]")
+    p.add_argument("--stroke-rate", type=float, default=0.0, metavar="V", help="dS_AB/dt [m/s]")
+    p.add_argument("--stroke-accel", type=float, default=0.0, metavar="A", help="d2S_AB/dt2 [m/s^2]")
+    _add_params(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("fig3", help="reproduce Fig. 3: r_D, v_D, a_D against alpha1 (plot, CSV, JSON)")
+    _add_out(p, "output directory")
+    _add_params(p)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("fig56", help="reproduce Figs. 5-6: response to a valve-voltage step")
+    _add_out(p, "output directory")
+    _add_params(p)
+    p.add_argument("--command", type=float, default=10.0, metavar="U", help="step height [V] (default 10)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("simulate", help="simulate a stand experiment and write stand data and a plot")
+    p.add_argument("--signal", required=True, help="step, multisine, prbs or aprbs")
+    p.add_argument("--duration", type=float, required=True, metavar="T", help="duration [s]")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the signal and the noise")
+    _add_out(p, "stand-data CSV to write (the plot goes beside it, .png)")
+    _add_params(p)
+    p.add_argument("--load-mass", type=float, metavar="M", help="payload at the end point D [kg]")
+    p.add_argument("--amplitude", type=float, metavar="U", help="signal amplitude [V] (step, multisine, prbs)")
+    p.add_argument("--offset", type=float, metavar="U", help="command offset [V]")
+    p.add_argument("--initial-stroke", type=float, metavar="S", help="starting stroke [m] (default mid-stroke)")
+    p.add_argument("--sample-rate", type=float, metavar="HZ", help="sample rate [Hz] (default: the stand's)")
+    p.add_argument("--no-noise", action="store_true", help="record the noise-free, unquantised truth")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("linearise", help="linearise about an operating point (state space, transfer function)")
+    p.add_argument("--stroke", type=float, required=True, metavar="S", help="stroke [m]")
+    p.add_argument("--command", type=float, default=0.0, metavar="U", help="held valve command [V]")
+    p.add_argument("--load-mass", type=float, metavar="M", help="payload at D [kg]")
+    _add_params(p)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("examples", help="regenerate the bundled example experiments (data/)")
+    _add_out(p, "output directory (data/)")
+    _add_params(p)
+
+    p = sub.add_parser("pipeline", help="the main job end to end on the bundled default")
+    _add_out(p, "output directory")
+    _add_params(p)
+    p.add_argument("--json", action="store_true")
+    return parser
+
+
+def _finite(name: str, value: float | None) -> None:
+    if value is not None and not math.isfinite(value):
+        raise UsageError(f"{name}: expected a finite number, got {value}")
+
+
+def _params(args):
+    from tlw.plant.params import load_params
+    params = load_params(args.params)
+    if getattr(args, "load_mass", None) is not None:
+        params = params.with_load(payload_kg=args.load_mass)
+    return params
+
+
+def _emit(args, payload: dict, text: str) -> None:
+    if getattr(args, "json", False):
+        json.dump(payload, sys.stdout, indent=None, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(text)
+
+
+def _cmd_kinematics(args) -> None:
+    from tlw.plant.kinematics import solve_kinematics
+    for name in ("stroke", "stroke_rate", "stroke_accel"):
+        _finite("--" + name.replace("_", "-"), getattr(args, name))
+    k = solve_kinematics(_params(args).geometry, args.stroke, args.stroke_rate, args.stroke_accel)
+    data = k.to_dict()
+    _emit(args, data, "\n".join(f"{key:>10s} = {value:.9g}" for key, value in data.items()))
+
+
+def _cmd_fig3(args) -> None:
+    from tlw.plant.outputs import write_fig3
+    summary = write_fig3(_params(args), Path(args.out), force=args.force)
+    _emit(args, summary, f"Fig. 3 written to {args.out}: {', '.join(summary['files'])}")
+
+
+def _cmd_fig56(args) -> None:
+    from tlw.plant.outputs import write_fig56
+    _finite("--command", args.command)
+    summary = write_fig56(_params(args), Path(args.out), command_V=args.command, force=args.force)
+    lines = [f"Figs. 5-6 written to {args.out}: {', '.join(summary['files'])}"]
+    lines += [f"  {k} = {v:.6g}" for k, v in summary["figures"].items()]
+    _emit(args, summary, "\n".join(lines))
+
+
+def _cmd_simulate(args) -> None:
+    from tlw.plant.outputs import write_experiment
+    for name in ("duration", "load_mass", "amplitude", "offset", "initial_stroke", "sample_rate"):
+        _finite("--" + name.replace("_", "-"), getattr(args, name))
+    params = _params(args)
+    overrides = {}
+    if args.amplitude is not None:
+        if args.signal == "aprbs":
+            raise UsageError("--amplitude: aprbs has a range of amplitudes; use a parameter of its own")
+        overrides["amplitude_V"] = args.amplitude
+    if args.offset is not None:
+        overrides["offset_V"] = args.offset
+    summary = write_experiment(params, args.signal, args.duration, Path(args.out), seed=args.seed,
+                               initial_stroke_m=args.initial_stroke, sample_rate_Hz=args.sample_rate,
+                               noise=not args.no_noise, force=args.force, **overrides)
+    _emit(args, summary, f"{summary['samples']} samples of {args.signal} written to {summary['files'][0]} "
+                         f"(plot {summary['files'][1]}); stroke {summary['stroke_min_m']:.4f}.."
+                         f"{summary['stroke_max_m']:.4f} m")
+
+
+def _cmd_linearise(args) -> None:
+    from tlw.plant.linearise import linearise
+    _finite("--stroke", args.stroke)
+    _finite("--command", args.command)
+    lm = linearise(_params(args), args.stroke, args.command,
+                   outputs=("stroke_m", "stroke_rate_m_per_s", "pressure_1_Pa", "pressure_2_Pa"))
+    num = [float(c) for c in lm.tf.num[0][0]]
+    den = [float(c) for c in lm.tf.den[0][0]]
+    poles = [[float(p.real), float(p.imag)] for p in lm.ss.poles()]
+    op = lm.operating_point
+    payload = {"operating_point": op.__dict__, "states": list(lm.state_names),
+               "A": lm.ss.A.tolist(), "B": lm.ss.B.tolist(), "C": lm.ss.C.tolist(),
+               "tf_command_to_stroke": {"num": num, "den": den}, "poles": poles}
+    _emit(args, payload, f"operating point: {op}\n{lm.tf}\npoles: {lm.ss.poles()}")
+
+
+def _cmd_examples(args) -> None:
+    from tlw.plant.outputs import write_examples
+    files = write_examples(_params(args), Path(args.out), force=args.force)
+    print(f"{len(files)} files written to {args.out}")
+
+
+def _cmd_pipeline(args) -> None:
+    from tlw.pipeline import run_pipeline
+    summary = run_pipeline(_params(args), Path(args.out), force=args.force)
+    _emit(args, summary, summary["text"])
+
+
+_COMMANDS = {
+    "kinematics": _cmd_kinematics, "fig3": _cmd_fig3, "fig56": _cmd_fig56,
+    "simulate": _cmd_simulate, "linearise": _cmd_linearise, "examples": _cmd_examples,
+    "pipeline": _cmd_pipeline,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from tlw.plant.atomic import OutputError
+    from tlw.plant.errors import ParameterError, SignalError, StandDataError
+    user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError)
+    try:
+        _COMMANDS[args.command](args)
+    except user_errors as exc:
+        print(f"tlw {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"tlw {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
