@@ -2,12 +2,14 @@
 
 What the stand records of a true (simulated) signal: pressures, force and position carry
 Gaussian white noise with the sigma of :class:`~tlw.plant.params.Stand`; positions are then
-rounded to the quantum of the photo-optical converter (0.5 um in the seed paper); the command
-and the time pass unchanged. The valve command itself goes out through a DAC,
+rounded to the quantum of the photo-optical converter (0.5 um in the seed paper), pressures
+and force to the recorded resolution of their ADC channels; the command and the time pass
+unchanged. The valve command itself goes out through a DAC,
 :func:`quantise_command`: saturated to the command range, then rounded to the DAC step.
 
 >>> stand = Stand(sample_rate_Hz=1000.0, position_quantum_m=0.5e-6, position_noise_m=0.2e-6,
-...               pressure_noise_Pa=1e4, force_noise_N=5.0, command_quantum_V=20 / 4096)
+...               pressure_noise_Pa=1e4, force_noise_N=5.0, pressure_quantum_Pa=100.0,
+...               force_quantum_N=0.1, command_quantum_V=20 / 4096)
 >>> chain = MeasurementChain.from_stand(stand)
 >>> true = {"time_s": np.arange(3) * 1e-3, "stroke_m": np.full(3, 0.60012345)}
 >>> rec = chain.measure(true, seed=0)
@@ -83,7 +85,18 @@ def quantise(x: Any, quantum: float) -> np.ndarray:
     array([ 0.e+00,  5.e-07, -1.e-06])
     """
     q = _positive("quantum", quantum)
-    return q * np.round(_finite_array("x", x) / q)
+    return _short_decimals(q * np.round(_finite_array("x", x) / q), q)
+
+
+def _short_decimals(values: np.ndarray, quantum: float) -> np.ndarray:
+    """Round multiples of a quantum with a short decimal form (0.5e-6, 0.1, 100, 20/4096) to
+    the nearest double of their decimal value, a change below 1e-9 of the quantum, so that
+    files print them short (k * 0.1 is often 0.30000000000000004 otherwise)."""
+    for decimals in range(0, 16):
+        scaled = quantum * 10.0 ** decimals
+        if abs(scaled - round(scaled)) <= 1e-9 * scaled:
+            return np.round(values, decimals)
+    return values
 
 
 def quantise_command(u_V: Any, quantum_V: float, command_max_V: float) -> np.ndarray:
@@ -116,7 +129,7 @@ def quantise_command(u_V: Any, quantum_V: float, command_max_V: float) -> np.nda
     if not q < cmax:
         raise ParameterError(f"quantum_V: expected below command_max_V = {cmax} V, got {q} V")
     k_max = math.floor(cmax / q * (1 + 1e-12))
-    return q * np.clip(np.round(_finite_array("u_V", u_V) / q), -k_max, k_max)
+    return _short_decimals(q * np.clip(np.round(_finite_array("u_V", u_V) / q), -k_max, k_max), q)
 
 
 def _stream(seed: int, name: str) -> np.random.Generator:
@@ -142,9 +155,11 @@ class MeasurementChain:
         realisation (if the constant between them is a multiple of the quantum the recorded
         channels differ by exactly that constant).
     names ending in ``_Pa`` (``supply_pressure_Pa``, ``pressure_1_Pa``, ``pressure_2_Pa``, ...)
-        Pressure transducers: plus Gaussian noise of ``pressure_noise_Pa``.
+        Pressure transducers: plus Gaussian noise of ``pressure_noise_Pa``, then rounded to
+        the ADC's ``pressure_quantum_Pa`` (if given).
     ``force_N``
-        The load cell: plus Gaussian noise of ``force_noise_N``.
+        The load cell: plus Gaussian noise of ``force_noise_N``, then rounded to
+        ``force_quantum_N`` (if given).
 
     Attributes
     ----------
@@ -156,12 +171,16 @@ class MeasurementChain:
         Pressure noise, 1 sigma [Pa], >= 0.
     force_noise_N : float
         Force noise, 1 sigma [N], >= 0.
+    pressure_quantum_Pa, force_quantum_N : float or None
+        Resolution of the pressure and force channels [Pa], [N]; None records them unrounded.
     """
 
     position_quantum_m: float
     position_noise_m: float
     pressure_noise_Pa: float
     force_noise_N: float
+    pressure_quantum_Pa: float | None = None
+    force_quantum_N: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_quantum_m",
@@ -174,6 +193,9 @@ class MeasurementChain:
                 raise ParameterError(f"{name}: expected a non-negative finite number, "
                                      f"got {value!r}")
             object.__setattr__(self, name, float(value))
+        for name in ("pressure_quantum_Pa", "force_quantum_N"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _positive(name, getattr(self, name)))
 
     @classmethod
     def from_stand(cls, stand: Stand) -> "MeasurementChain":
@@ -185,7 +207,9 @@ class MeasurementChain:
                                  f"{type(stand).__name__} without {missing}")
         return cls(position_quantum_m=stand.position_quantum_m,
                    position_noise_m=stand.position_noise_m,
-                   pressure_noise_Pa=stand.pressure_noise_Pa, force_noise_N=stand.force_noise_N)
+                   pressure_noise_Pa=stand.pressure_noise_Pa, force_noise_N=stand.force_noise_N,
+                   pressure_quantum_Pa=getattr(stand, "pressure_quantum_Pa", None),
+                   force_quantum_N=getattr(stand, "force_quantum_N", None))
 
     def _sigma(self, name: str) -> tuple[str, float] | None:
         """(noise stream, sigma) of a channel; None for pass-through; raise if unknown."""
@@ -244,6 +268,10 @@ class MeasurementChain:
                 out = a + noise[stream]
                 if name in POSITIONS:
                     out = quantise(out, self.position_quantum_m)
+                elif name == FORCE and self.force_quantum_N is not None:
+                    out = quantise(out, self.force_quantum_N)
+                elif name.endswith(PRESSURE_SUFFIX) and self.pressure_quantum_Pa is not None:
+                    out = quantise(out, self.pressure_quantum_Pa)
             out.setflags(write=False)
             recorded[name] = out
         return recorded

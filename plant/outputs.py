@@ -72,29 +72,32 @@ def write_fig56(params: PlantParams, out_dir: Path, *, command_V: float = 10.0,
 def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_path: Path, *,
                      seed: int = 0, initial_stroke_m: float | None = None,
                      sample_rate_Hz: float | None = None, noise: bool = True, force: bool = False,
-                     **overrides) -> dict:
+                     plot: bool = True, **overrides) -> dict:
     """Simulate one stand experiment; write its stand-data CSV and a plot beside it (.png)."""
     csv_path = Path(csv_path)
     png_path = csv_path.with_suffix(".png")
-    for path in (csv_path, png_path):
+    for path in (csv_path, png_path) if plot else (csv_path,):
         check_output_path(path, force=force)
     rate = params.stand.sample_rate_Hz if sample_rate_Hz is None else sample_rate_Hz
     excitation = default_excitation(signal, duration_s, seed=seed, sample_rate_Hz=rate,
                                     command_max_V=params.valve.command_max_V, **overrides)
     data, result = run_experiment(params, excitation, seed=seed, initial_stroke_m=initial_stroke_m,
                                   noise=noise)
-    title = f"{signal}, seed {seed}, payload {params.load.payload_kg:g} kg"
-    png = figure_png(plot_stand_frame(data.frame, title))
     write_stand_csv(csv_path, data, force=force)
-    atomic_write_group({png_path: png}, force=force)
+    files = [str(csv_path)]
+    if plot:
+        title = f"{signal}, seed {seed}, payload {params.load.payload_kg:g} kg"
+        atomic_write_group({png_path: figure_png(plot_stand_frame(data.frame, title))}, force=force)
+        files.append(str(png_path))
     return {"signal": signal, "seed": seed, "samples": int(len(data.frame)),
             "sample_rate_Hz": rate, "payload_kg": params.load.payload_kg,
             "stroke_min_m": float(np.min(result.stroke_m)), "stroke_max_m": float(np.max(result.stroke_m)),
             "min_pressure_Pa": float(np.min(result.states[:, 2:4])),
-            "files": [str(csv_path), str(png_path)]}
+            "files": files}
 
 
-# The bundled experiments: every signal at three payloads (0, 150, 300 kg at D), 10 s at 1 kHz.
+# The bundled experiments: every signal at three payloads (0, 150, 300 kg at D), 10 s at 1 kHz,
+# without plots (``tlw simulate`` draws one for any of them).
 EXAMPLE_SET = [(signal, payload) for payload in (0.0, 150.0, 300.0)
                for signal in ("step", "multisine", "prbs", "aprbs")]
 EXAMPLE_DURATION_S = 10.0
@@ -106,10 +109,9 @@ def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -
     targets = [out_dir / f"{signal}_payload{int(m)}kg.csv" for signal, m in EXAMPLE_SET]
     for path in targets:
         check_output_path(path, force=force)
-        check_output_path(path.with_suffix(".png"), force=force)
     files = []
     for seed, ((signal, payload), path) in enumerate(zip(EXAMPLE_SET, targets), start=1):
         summary = write_experiment(params.with_load(payload_kg=payload), signal, EXAMPLE_DURATION_S,
-                                   path, seed=seed, force=force)
+                                   path, seed=seed, force=force, plot=False)
         files += summary["files"]
     return files

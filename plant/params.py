@@ -238,6 +238,8 @@ class Stand(_Section):
     position_noise_m: float = _q(_NONNEG)
     pressure_noise_Pa: float = _q(_NONNEG)
     force_noise_N: float = _q(_NONNEG)
+    pressure_quantum_Pa: float = _q()
+    force_quantum_N: float = _q()
     command_quantum_V: float = _q()
     _section = "stand"
 

@@ -41,7 +41,8 @@ REC = CHAIN.measure(TRUE, seed=7)
 
 def test_chain_takes_the_stand_values():
     assert CHAIN == MeasurementChain(position_quantum_m=0.5e-6, position_noise_m=0.2e-6,
-                                     pressure_noise_Pa=1e4, force_noise_N=5.0)
+                                     pressure_noise_Pa=1e4, force_noise_N=5.0,
+                                     pressure_quantum_Pa=100.0, force_quantum_N=0.1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         CHAIN.force_noise_N = 0.0
 
@@ -185,3 +186,15 @@ def test_quantise_command_stays_in_range_when_range_is_not_a_multiple():
     np.testing.assert_allclose(out, [-9.9, 9.9], rtol=1e-15)   # code 33 of step 0.3
     with pytest.raises(ParameterError, match="quantum_V: expected below command_max_V"):
         quantise_command(out, 20.0, 10.0)
+
+
+def test_pressure_and_force_recorded_at_their_resolution():
+    """ADC channels: multiples of the quantum, printed short (no 0.30000000000000004)."""
+    for name, q in (("pressure_1_Pa", STAND.pressure_quantum_Pa), ("force_N", STAND.force_quantum_N)):
+        steps = REC[name] / q
+        np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+        assert max(len(repr(float(v))) for v in REC[name]) <= 12
+    unrounded = MeasurementChain(position_quantum_m=0.5e-6, position_noise_m=0.2e-6,
+                                 pressure_noise_Pa=1e4, force_noise_N=5.0).measure(TRUE, seed=7)
+    # Same noise stream, so rounding is the only difference: at most half a quantum.
+    assert np.max(np.abs(unrounded["pressure_1_Pa"] - REC["pressure_1_Pa"])) <= 50.0 + 1e-6

@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="tlw", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES,
         description="System identification and control design for electrohydraulic positioning "
                     "systems: the planar two-link manipulator of the seed paper.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="subcommand", required=True, metavar="COMMAND")
 
     p = sub.add_parser("kinematics", help="positions, velocities, accelerations of B and D (eqs 1-22)")
     p.add_argument("--stroke", type=float, required=True, metavar="S", help="stroke S_AB [m]")
@@ -201,12 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     from tlw.plant.errors import ParameterError, SignalError, StandDataError
     user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError)
     try:
-        _COMMANDS[args.command](args)
+        _COMMANDS[args.subcommand](args)
     except user_errors as exc:
-        print(f"tlw {args.command}: error: {exc}", file=sys.stderr)
+        print(f"tlw {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"tlw {args.command}: interrupted", file=sys.stderr)
+        print(f"tlw {args.subcommand}: interrupted", file=sys.stderr)
         return 130
     return 0
 
