@@ -28,31 +28,18 @@ import inspect
 import json
 import math
 from dataclasses import dataclass
-from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
+from .crest import clip_phases, cosines, crest_factor, lp_phases
 from .errors import SignalError
+from .mls import MLS_TAPS, mls_bits
 
 __all__ = [
     "Excitation", "step", "multisine", "prbs", "aprbs", "make_excitation", "crest_factor",
     "KINDS", "MLS_TAPS",
 ]
-
-#: Feedback taps of maximum-length Fibonacci LFSRs, orders 2..20: register stages (1..n) whose
-#: XOR is fed back into stage 1. Source: P. Alfke, "Efficient Shift Registers, LFSR Counters,
-#: and Long Pseudo-Random Sequence Generators", Xilinx application note XAPP052 (1996),
-#: Table 3. XAPP052 uses XNOR feedback; XOR feedback with the same taps has the same
-#: (primitive) characteristic polynomial and locks up in the all-zero state instead of the
-#: all-one state. ``tests/test_signals.py`` checks primitivity of every entry algebraically.
-MLS_TAPS: Mapping[int, tuple[int, ...]] = MappingProxyType({
-    2: (2, 1), 3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4),
-    9: (9, 5), 10: (10, 7), 11: (11, 9), 12: (12, 6, 4, 1), 13: (13, 4, 3, 1),
-    14: (14, 5, 3, 1), 15: (15, 14), 16: (16, 15, 13, 4), 17: (17, 14), 18: (18, 11),
-    19: (19, 6, 2, 1), 20: (20, 17),
-})
 
 #: Clock frequency of a PRBS per hertz of the band it must cover (see :func:`prbs`).
 PRBS_CLOCK_PER_BAND = 2.5
@@ -132,21 +119,6 @@ class Excitation:
     def n_samples(self) -> int:
         """Number of samples n."""
         return int(self.time_s.size)
-
-
-def crest_factor(x: np.ndarray) -> float:
-    """Peak over root-mean-square value, ``max|x| / sqrt(mean(x**2))`` [-].
-
-    Subtract an offset first if the crest factor about it is meant. A sine has sqrt(2).
-
-    >>> round(crest_factor(np.sin(2 * np.pi * np.arange(100) / 100)), 6)
-    1.414214
-    """
-    x = np.asarray(x, dtype=float)
-    rms = math.sqrt(float(np.mean(x ** 2))) if x.size else 0.0
-    if x.ndim != 1 or not rms > 0:
-        raise SignalError(f"x: expected a non-zero 1-D signal, got shape {x.shape}, rms {rms}")
-    return float(np.max(np.abs(x)) / rms)
 
 
 # ---------------------------------------------------------------------------- validation
@@ -262,52 +234,6 @@ def step(duration_s: float, sample_rate_Hz: float, amplitude_V: float, *,
 
 
 # ---------------------------------------------------------------------------- multisine
-
-
-def _cosines(n: int, lines: np.ndarray, phases: np.ndarray) -> np.ndarray:
-    """``sum_k cos(2 pi lines_k m / n + phases_k)`` for m = 0..n-1, exactly band-limited."""
-    spectrum = np.zeros(n // 2 + 1, dtype=complex)
-    spectrum[lines] = 0.5 * n * np.exp(1j * phases)
-    return np.fft.irfft(spectrum, n)
-
-
-def _clip_phases(n: int, lines: np.ndarray, phases: np.ndarray, iterations: int = 100,
-                 level: float = 0.9) -> np.ndarray:
-    """Iterative clipping (Van der Ouderaa, Schoukens & Renneboog, IEEE Trans. Instrum. Meas.
-    37(1), 1988): clip the signal at ``level`` times its peak, keep the phases of the clipped
-    signal's spectrum at the excited lines and restore the amplitudes; return the best phases."""
-    best, best_cf = phases, np.inf
-    for _ in range(iterations):
-        x = _cosines(n, lines, phases)
-        peak = np.max(np.abs(x))
-        cf = peak / math.sqrt(0.5 * lines.size)
-        if cf < best_cf:
-            best, best_cf = phases, cf
-        phases = np.angle(np.fft.rfft(np.clip(x, -level * peak, level * peak))[lines])
-    return best
-
-
-def _lp_phases(n: int, lines: np.ndarray, phases: np.ndarray,
-               orders: tuple[int, ...] = (8, 32, 128, 512), max_iter: int = 60) -> np.ndarray:
-    """Guillaume et al. (IEEE Trans. Instrum. Meas. 40(6), 1991): minimise the L_p norm of the
-    signal for increasing p, approaching the L_inf norm (the peak), by quasi-Newton (L-BFGS)
-    with the analytic gradient computed by one FFT."""
-    rms = math.sqrt(0.5 * lines.size)
-
-    for p in orders:
-        def cost(ph: np.ndarray, p: int = p) -> tuple[float, np.ndarray]:
-            y = _cosines(n, lines, ph) / rms
-            top = np.max(np.abs(y))
-            r = np.abs(y) / top
-            mean_rp = float(np.mean(r ** p))
-            value = math.log(top) + math.log(mean_rp) / p            # log ||y||_p
-            w = r ** (p - 1) * np.sign(y) / (top * n * mean_rp * rms)  # d value / d x
-            grad = np.real(1j * np.exp(1j * ph) * np.conj(np.fft.rfft(w)[lines]))
-            return value, grad
-
-        phases = minimize(cost, phases, jac=True, method="L-BFGS-B",
-                          options={"maxiter": max_iter}).x
-    return phases
 
 
 def _harmonics(k_lo: int, k_hi: int, n_lines: int | None, grid: str) -> np.ndarray:
@@ -435,11 +361,11 @@ def multisine(duration_s: float, sample_rate_Hz: float, amplitude_V: float, f_mi
     if phases == "optimised" and lines.size > 1:
         ph = ph + rng.uniform(-np.pi / 8, np.pi / 8, lines.size)
         n_opt = min(n_period, max(2048, 32 * int(lines[-1])))
-        start = _clip_phases(n_opt, lines, ph)
-        polished = _lp_phases(n_opt, lines, start)
-        peaks = [np.max(np.abs(_cosines(n_opt, lines, p))) for p in (start, polished)]
+        start = clip_phases(n_opt, lines, ph)
+        polished = lp_phases(n_opt, lines, start)
+        peaks = [np.max(np.abs(cosines(n_opt, lines, p))) for p in (start, polished)]
         ph = polished if peaks[1] <= peaks[0] else start
-    x = _cosines(n_period, lines, ph)
+    x = cosines(n_period, lines, ph)
     x = x / np.max(np.abs(x))
     command = offset + amp * np.tile(x, n // n_period)
     settings = dict(duration_s=duration, sample_rate_Hz=rate, amplitude_V=amp, f_min_Hz=f_lo,
@@ -449,18 +375,6 @@ def multisine(duration_s: float, sample_rate_Hz: float, amplitude_V: float, f_mi
 
 
 # ---------------------------------------------------------------------------- PRBS
-
-
-def _mls_bits(order: int, state: int, count: int) -> np.ndarray:
-    """``count`` output bits (stage ``order``) of the Fibonacci LFSR of :data:`MLS_TAPS`
-    started from the non-zero register ``state`` (bit i-1 holds stage i)."""
-    tap_mask = sum(1 << (t - 1) for t in MLS_TAPS[order])
-    mask, top = (1 << order) - 1, order - 1
-    out = bytearray(count)
-    for i in range(count):
-        out[i] = (state >> top) & 1
-        state = ((state << 1) & mask) | ((state & tap_mask).bit_count() & 1)
-    return np.frombuffer(bytes(out), dtype=np.uint8)
 
 
 def prbs(duration_s: float, sample_rate_Hz: float, amplitude_V: float, *,
@@ -541,7 +455,7 @@ def prbs(duration_s: float, sample_rate_Hz: float, amplitude_V: float, *,
         nbits = _integer("order", order, min(MLS_TAPS), max(MLS_TAPS))
     period = 2 ** nbits - 1
     state = int(np.random.default_rng(seed).integers(1, period + 1))
-    bits = _mls_bits(nbits, state, min(period, -(-n // m)))
+    bits = mls_bits(nbits, state, min(period, -(-n // m)))
     chips = np.resize(bits, -(-n // m))
     command = offset + amp * (2.0 * np.repeat(chips, m)[:n] - 1.0)
     settings = dict(duration_s=duration, sample_rate_Hz=rate, amplitude_V=amp, order=order,
