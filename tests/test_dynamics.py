@@ -251,7 +251,6 @@ def test_coulomb_without_chatter():
 def test_stroke_dependent_capacity():
     p = PARAMS.replace("chambers", capacity_model="stroke")
     g, ch, c = p.geometry, p.chambers, p.cylinder
-    mid = 0.5 * (g.stroke_min_m + g.stroke_max_m)
     # At mid-stroke the derived dead volumes give the paper's capacities.
     assert (ch.dead_volume_1_m3 + c.area_1_m2 * g.delta_stroke_m / 2) / ch.bulk_modulus_Pa == pytest.approx(
         ch.capacity_1_m3_per_Pa, rel=1e-3)
