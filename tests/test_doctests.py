@@ -6,9 +6,11 @@ import pkgutil
 
 import pytest
 
+import tlw.identify
 import tlw.plant
 
-MODULES = sorted(f"tlw.plant.{m.name}" for m in pkgutil.iter_modules(tlw.plant.__path__))
+MODULES = sorted(f"{pkg.__name__}.{m.name}" for pkg in (tlw.plant, tlw.identify)
+                 for m in pkgutil.iter_modules(pkg.__path__))
 
 
 @pytest.mark.parametrize("name", MODULES)
