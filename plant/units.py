@@ -33,6 +33,7 @@ UNIT_SUFFIXES: Mapping[str, str] = types.MappingProxyType({
     "m": "m", "m_per_s": "m/s", "m_per_s2": "m/s^2", "m2": "m^2", "m3": "m^3",
     "m3_per_s": "m^3/s", "rad": "rad", "rad_per_s": "rad/s", "rad_per_s2": "rad/s^2",
     "N": "N", "N_m": "N m", "kg": "kg", "W": "W", "J": "J", "K": "K",
+    "au": "au",   # arbitrary units: a measured data set that states none (scaled signals)
 })
 
 _LBF_N = 0.45359237 * 9.80665          # pound-force, exact by definition [N]
@@ -52,6 +53,7 @@ UNITS: Mapping[str, tuple[str, float]] = types.MappingProxyType({
     "rad/s": ("rad/s", 1.0), "deg/s": ("rad/s", math.pi / 180.0),
     "m^3/s": ("m^3/s", 1.0), "l/min": ("m^3/s", 1e-3 / 60.0), "L/min": ("m^3/s", 1e-3 / 60.0),
     "Hz": ("Hz", 1.0), "kHz": ("Hz", 1e3),
+    "au": ("au", 1.0),
 })
 
 _SUFFIXES_LONGEST_FIRST = sorted(UNIT_SUFFIXES, key=len, reverse=True)

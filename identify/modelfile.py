@@ -1,0 +1,195 @@
+"""Model files: what the identification layer writes and the design layer reads.
+
+A model file is JSON, never a pickle (opening one cannot run code): versioned, with the
+estimator's settings, the hashes of the data files it was fitted on, the estimates and their
+covariance, and the validation figures. Two kinds of content:
+
+- a linear model (``kind`` arx, oe, tf, ss, frf): the system as a transfer function or state
+  space (discrete with its sample time, or continuous), the innovations gain, the parameters;
+- a grey-box model (``kind`` greybox): the whole physical parameter set of the plant with the
+  estimated entries, their standard errors and correlation.
+
+>>> import control, tempfile, pathlib
+>>> from tlw.identify.models import LinearModel
+>>> m = LinearModel("oe", control.tf([0.1], [1, -0.9], 0.01), 0.01, ("command_V",), ("stroke_m",))
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "m.json"
+>>> _ = save_model(path, m)
+>>> back = load_model(path)
+>>> back.kind, back.sys.dt, [float(c) for c in back.sys.den[0][0]]
+('oe', 0.01, [1.0, -0.9])
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
+
+import control
+import numpy as np
+
+from tlw.plant.atomic import atomic_write
+from tlw.plant.params import PlantParams, params_from_dict, params_to_dict
+
+from .experiment import Experiment, IdentificationError
+from .models import LinearModel
+
+__all__ = ["FORMAT", "VERSION", "ModelFileError", "GreyBoxModel", "save_model", "load_model",
+           "model_to_dict", "model_from_dict"]
+
+FORMAT = "tlw-model"
+VERSION = 1
+LINEAR_KINDS = ("arx", "oe", "tf", "ss", "frf")
+
+
+class ModelFileError(IdentificationError):
+    """A model file that cannot be read: wrong format, version or kind, or malformed."""
+
+
+@dataclass(frozen=True, eq=False)
+class GreyBoxModel:
+    """A grey-box estimate: the plant's parameter set with the estimated entries."""
+
+    params: PlantParams
+    estimates: Mapping[str, float]
+    std_errors: Mapping[str, float]
+    correlation: np.ndarray
+    settings: Mapping[str, Any] = field(default_factory=dict)
+
+    kind = "greybox"
+
+    def __post_init__(self) -> None:
+        corr = np.array(self.correlation, dtype=float)
+        corr.flags.writeable = False
+        object.__setattr__(self, "correlation", corr)
+        for name in ("estimates", "std_errors", "settings"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+
+
+def _version() -> str:
+    try:
+        return version("tlw-workbench")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _array(a) -> list | None:
+    return None if a is None else np.asarray(a, dtype=float).tolist()
+
+
+def _system_to_dict(sys) -> dict:
+    dt = None if sys.dt in (None, 0) else float(sys.dt)
+    if isinstance(sys, control.TransferFunction):
+        if sys.ninputs != 1 or sys.noutputs != 1:
+            sys = control.ss(sys)
+        else:
+            return {"type": "tf", "num": np.asarray(sys.num[0][0], float).tolist(),
+                    "den": np.asarray(sys.den[0][0], float).tolist(), "dt": dt}
+    return {"type": "ss", "A": _array(sys.A), "B": _array(sys.B), "C": _array(sys.C),
+            "D": _array(sys.D), "dt": dt}
+
+
+def _system_from_dict(d: Mapping[str, Any]):
+    dt = d.get("dt")
+    dt = 0 if dt is None else float(dt)
+    if d.get("type") == "tf":
+        return control.tf(d["num"], d["den"], dt)
+    if d.get("type") == "ss":
+        return control.ss(d["A"], d["B"], d["C"], d["D"], dt)
+    raise ModelFileError(f"system type: expected 'tf' or 'ss', got {d.get('type')!r}")
+
+
+def _data_records(experiments: Sequence[Experiment] | None) -> list[dict]:
+    return [{"name": e.name, "sha256": e.source_sha256, "samples": e.n_samples,
+             "sample_rate_Hz": e.sample_rate_Hz} for e in (experiments or [])]
+
+
+def model_to_dict(model, *, experiments: Sequence[Experiment] | None = None,
+                  figures: Mapping[str, Any] | None = None) -> dict:
+    """The JSON-able content of a model file."""
+    head = {"format": FORMAT, "version": VERSION, "kind": model.kind,
+            "created_by": f"tlw {_version()}",
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+            "data": _data_records(experiments), "figures": dict(figures or {})}
+    if isinstance(model, LinearModel):
+        head.update({
+            "settings": dict(model.settings), "dt_s": model.dt_s,
+            "signals": {"inputs": list(model.input_names), "outputs": list(model.output_names)},
+            "system": _system_to_dict(model.sys), "K": _array(model.K),
+            "parameters": {"names": list(model.parameter_names), "values": _array(model.parameters),
+                           "covariance": _array(model.covariance)},
+            "noise_variance": _array(model.noise_variance)})
+    elif isinstance(model, GreyBoxModel):
+        head.update({"settings": dict(model.settings), "plant_parameters": params_to_dict(model.params),
+                     "estimates": dict(model.estimates), "std_errors": dict(model.std_errors),
+                     "correlation": _array(model.correlation)})
+    else:
+        raise TypeError(f"model: expected a LinearModel or GreyBoxModel, got {type(model).__name__}")
+    return head
+
+
+def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
+    """A LinearModel or GreyBoxModel from the content of a model file (validated)."""
+    if not isinstance(d, Mapping) or d.get("format") != FORMAT:
+        raise ModelFileError(f"{source}: not a tlw model file (format {d.get('format') if isinstance(d, Mapping) else None!r})")
+    if d.get("version") != VERSION:
+        raise ModelFileError(f"{source}: model file version {d.get('version')!r}; this tlw reads version {VERSION}")
+    kind = d.get("kind")
+    try:
+        if kind in LINEAR_KINDS:
+            p = d.get("parameters") or {}
+            return LinearModel(
+                kind, _system_from_dict(d["system"]), float(d["dt_s"]),
+                tuple(d["signals"]["inputs"]), tuple(d["signals"]["outputs"]),
+                K=d.get("K"), parameters=p.get("values"), parameter_names=tuple(p.get("names") or ()),
+                covariance=p.get("covariance"), noise_variance=d.get("noise_variance"),
+                settings=d.get("settings") or {})
+        if kind == "greybox":
+            return GreyBoxModel(params_from_dict(d["plant_parameters"], source=source),
+                                d["estimates"], d["std_errors"], d["correlation"], d.get("settings") or {})
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, IdentificationError):
+            raise
+        raise ModelFileError(f"{source}: malformed {kind} model ({type(exc).__name__}: {exc})") from None
+    raise ModelFileError(f"{source}: unknown model kind {kind!r}; expected one of {[*LINEAR_KINDS, 'greybox']}")
+
+
+def _finite_json(obj):
+    """Replace NaN/inf (not valid JSON) by None, recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return _finite_json(obj.item())
+    return obj
+
+
+def save_model(path: str | Path, model, *, experiments: Sequence[Experiment] | None = None,
+               figures: Mapping[str, Any] | None = None, force: bool = False) -> Path:
+    """Write a model file atomically (no overwrite without ``force``)."""
+    content = _finite_json(model_to_dict(model, experiments=experiments, figures=figures))
+    return atomic_write(path, json.dumps(content, indent=1, allow_nan=False) + "\n", force=force)
+
+
+def load_model(path: str | Path):
+    """Read a model file; raises :class:`ModelFileError` for anything but a valid one."""
+    p = Path(path)
+    try:
+        text = p.read_text("utf-8")
+    except FileNotFoundError:
+        raise ModelFileError(f"{p}: model file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{p}: cannot read ({exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{p}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    return model_from_dict(data, source=str(p))
