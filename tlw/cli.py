@@ -20,6 +20,7 @@ EXAMPLES = """examples:
   tlw fig56 --out out/fig56
   tlw simulate --signal prbs --duration 10 --seed 1 --out run.csv
   tlw linearise --stroke 2.0 --command 1.0 --json
+  tlw identify data/prbs_payload0kg.csv --model arx --order 4,4,1 --out model.json
   tlw pipeline --out out
 """
 
@@ -81,6 +82,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command", type=float, default=0.0, metavar="U", help="held valve command [V]")
     p.add_argument("--load-mass", type=float, metavar="M", help="payload at D [kg]")
     _add_params(p)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("identify", help="fit a model to stand data, validate it, write the model file")
+    p.add_argument("files", nargs="+", metavar="FILE", help="stand-data CSV (or foreign files with --mapping)")
+    p.add_argument("--model", required=True, metavar="KIND", help="arx, oe, tf, ss, frf or greybox")
+    p.add_argument("--order", metavar="N,..", help="arx: na,nb,nk; oe: nb,nf,nk; tf/frf: poles,zeros; ss: n")
+    p.add_argument("--validation", nargs="+", metavar="FILE", help="validation files (default: split each file)")
+    p.add_argument("--split", type=float, default=0.7, metavar="F", help="estimation fraction (default 0.7)")
+    p.add_argument("--inputs", default="command_V", help="input columns, comma-separated")
+    p.add_argument("--outputs", default="stroke_m", help="output columns, comma-separated")
+    p.add_argument("--integrator", action="store_true", help="tf/frf: fix a pole at s = 0")
+    p.add_argument("--mapping", metavar="TOML", help="column mapping for foreign files")
+    p.add_argument("--free", metavar="NAMES", help="greybox: parameters to estimate, comma-separated")
+    _add_params(p)
+    _add_out(p, "model file to write (JSON); plots go beside it")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("examples", help="regenerate the bundled example experiments (data/)")
@@ -175,6 +191,17 @@ def _cmd_linearise(args) -> None:
     _emit(args, payload, f"operating point: {op}\n{lm.tf}\npoles: {lm.ss.poles()}")
 
 
+def _cmd_identify(args) -> None:
+    from tlw.identify_job import run_identify
+    _finite("--split", args.split)
+    summary = run_identify(
+        args.files, structure=args.model, order=args.order, validation=args.validation,
+        split=args.split, inputs=args.inputs.split(","), outputs=args.outputs.split(","),
+        integrator=args.integrator, mapping=args.mapping, free=args.free, params_file=args.params,
+        out=Path(args.out), force=args.force)
+    _emit(args, summary, summary.pop("text"))
+
+
 def _cmd_examples(args) -> None:
     from tlw.plant.outputs import write_examples
     files = write_examples(_params(args), Path(args.out), force=args.force)
@@ -189,7 +216,8 @@ def _cmd_pipeline(args) -> None:
 
 _COMMANDS = {
     "kinematics": _cmd_kinematics, "fig3": _cmd_fig3, "fig56": _cmd_fig56,
-    "simulate": _cmd_simulate, "linearise": _cmd_linearise, "examples": _cmd_examples,
+    "simulate": _cmd_simulate, "linearise": _cmd_linearise, "identify": _cmd_identify,
+    "examples": _cmd_examples,
     "pipeline": _cmd_pipeline,
 }
 
@@ -198,8 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from tlw.plant.atomic import OutputError
+    from tlw.identify.experiment import IdentificationError
     from tlw.plant.errors import ParameterError, SignalError, StandDataError
-    user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError)
+    user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError,
+                   IdentificationError)
     try:
         _COMMANDS[args.subcommand](args)
     except user_errors as exc:

@@ -1,0 +1,177 @@
+"""From stand-data files to a validated model file: what ``tlw identify`` runs.
+
+Steps: read the files (tlw format, or foreign through a column mapping) as experiments; split
+each into estimation and validation parts (or take separate validation files); remove the
+estimation data's operating point (mean of each signal; recorded in the model's settings so
+the design layer can add it back); fit the chosen structure on all estimation parts together;
+then validate on every validation part: fit % in free-run simulation and in 1- and 10-step
+prediction (the mode named with each figure), residual whiteness and input-residual
+independence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from tlw.plant.params import PlantParams
+from tlw.plant.standdata import read_stand_csv
+
+from .experiment import Experiment, IdentificationError
+
+__all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order"]
+
+# structure -> (order fields, default order)
+STRUCTURES = {
+    "arx": (("na", "nb", "nk"), (4, 4, 1)),
+    "oe": (("nb", "nf", "nk"), (2, 3, 1)),
+    "tf": (("n_poles", "n_zeros"), (3, 0)),
+    "ss": (("order",), (4,)),
+    "frf": (("n_poles", "n_zeros"), (3, 0)),
+    "greybox": ((), ()),
+}
+
+
+def parse_order(structure: str, text: str | None) -> tuple[int, ...]:
+    """'4,4,1' -> (4, 4, 1) for the structure's order fields; None gives the default."""
+    if structure not in STRUCTURES:
+        raise IdentificationError(f"model: expected one of {list(STRUCTURES)}, got {structure!r}")
+    names, default = STRUCTURES[structure]
+    if text is None:
+        return default
+    try:
+        values = tuple(int(v) for v in str(text).split(","))
+    except ValueError:
+        raise IdentificationError(f"order: expected {len(names)} comma-separated integers "
+                                  f"({','.join(names)}) for {structure}, got {text!r}") from None
+    if len(values) != len(names) or any(v < 0 for v in values):
+        raise IdentificationError(f"order: expected {len(names)} non-negative integers "
+                                  f"({','.join(names)}) for {structure}, got {text!r}")
+    return values
+
+
+@dataclass(frozen=True, eq=False)
+class IdentificationReport:
+    """The fitted model, its validation figures and the experiments behind them."""
+
+    model: Any
+    figures: dict
+    estimation: tuple[Experiment, ...]
+    validation: tuple[Experiment, ...]
+    comparisons: dict = field(default_factory=dict)
+    residual_tests: dict = field(default_factory=dict)
+
+
+def _center(exps: Sequence[Experiment], offsets_u: np.ndarray, offsets_y: np.ndarray) -> list[Experiment]:
+    return [e.replace(u=e.u - offsets_u, y=e.y - offsets_y) for e in exps]
+
+
+def _linear_estimator(structure: str, order: tuple[int, ...], integrator: bool):
+    if structure == "arx":
+        from .arx import ARX
+        return ARX(*order)
+    if structure == "oe":
+        from .oe import OutputError
+        return OutputError(*order)
+    if structure == "tf":
+        from .tfest import TransferFunctionEstimator
+        return TransferFunctionEstimator(order[0], order[1], integrator=integrator)
+    if structure == "ss":
+        from .subspace import Subspace
+        return Subspace(order[0] if order[0] > 0 else None)
+    raise IdentificationError(f"model: {structure!r} is not a time-domain linear structure")
+
+
+def _fit_frf(est: Sequence[Experiment], order: tuple[int, ...], integrator: bool):
+    from .frf import FRFFit, estimate_frf
+    frfs = [estimate_frf(e) for e in est]
+    return FRFFit(order[0], order[1], integrator=integrator).fit(frfs[0]).model_
+
+
+def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[Experiment], *,
+                         structure: str, order: tuple[int, ...] | None = None,
+                         integrator: bool = False, remove_means: bool = True,
+                         horizons: tuple[int, ...] = (1, 10)) -> IdentificationReport:
+    """Fit a linear structure on the estimation experiments and validate it."""
+    from .validation import compare, residual_analysis
+    if not estimation:
+        raise IdentificationError("estimation: expected at least one experiment")
+    order = parse_order(structure, None) if order is None else tuple(order)
+    if remove_means:
+        u = np.concatenate([e.u for e in estimation])
+        y = np.concatenate([e.y for e in estimation])
+        off_u, off_y = u.mean(axis=0), y.mean(axis=0)
+    else:
+        off_u, off_y = np.zeros(estimation[0].u.shape[1]), np.zeros(estimation[0].y.shape[1])
+    est = _center(estimation, off_u, off_y)
+    val = _center(validation, off_u, off_y)
+    if structure == "frf":
+        model = _fit_frf(est, order, integrator)
+    else:
+        model = _linear_estimator(structure, order, integrator).fit(est if len(est) > 1 else est[0]).model_
+    settings = dict(model.settings)
+    settings.update(structure=structure, order=list(order), integrator=integrator,
+                    input_offsets=off_u.tolist(), output_offsets=off_y.tolist())
+    model = type(model)(**{**{f: getattr(model, f) for f in model.__dataclass_fields__}, "settings": settings})
+    figures: dict[str, Any] = {"validation": []}
+    comparisons, residuals = {}, {}
+    for e in val:
+        entry = {"experiment": e.name, "samples": e.n_samples}
+        sim = compare(model, e, mode="simulation")
+        entry[f"fit_percent_{sim.mode}"] = [float(v) for v in sim.fit_percent]
+        comparisons[e.name] = [sim]
+        for k in horizons:
+            c = compare(model, e, mode="prediction", horizon=k)
+            entry[f"fit_percent_{c.mode}"] = [float(v) for v in c.fit_percent]
+            comparisons[e.name].append(c)
+        test = residual_analysis(model, e)
+        residuals[e.name] = test
+        entry["residuals_white"] = bool(test.white)
+        entry["residuals_independent_of_input"] = bool(test.independent)
+        figures["validation"].append(entry)
+    return IdentificationReport(model, figures, tuple(est), tuple(val), comparisons, residuals)
+
+
+def read_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str], outputs: Sequence[str],
+                     mapping=None) -> list[Experiment]:
+    """Stand CSVs (or foreign files through ``mapping``) as experiments."""
+    from tlw.plant.foreign import read_foreign_file
+    out = []
+    for p in paths:
+        data = read_foreign_file(p, mapping) if mapping is not None else read_stand_csv(p)
+        out.append(Experiment.from_stand(data, inputs=inputs, outputs=outputs))
+    return out
+
+
+def fit_greybox_files(records, params0: PlantParams, free: Sequence[str]):
+    """The grey-box fit on stand records; returns (GreyBoxModel, fit object)."""
+    from .greybox import GreyBoxFit
+    from .modelfile import GreyBoxModel
+    fit = GreyBoxFit(free=tuple(free)).fit(records, params0)
+    corr = np.asarray(fit.correlation_)
+    return GreyBoxModel(fit.params_, dict(fit.estimates_), dict(fit.std_errors_), corr,
+                        {"free": list(free), "warnings": list(fit.warnings_)}), fit
+
+
+def write_identification(report: IdentificationReport, out: Path, *, force: bool = False) -> list[str]:
+    """The model file and, beside it, the comparison and residual plots (PNG)."""
+    from tlw.plant.atomic import atomic_write_group, check_output_path
+    from tlw.plant.plots import figure_png
+
+    from .modelfile import save_model
+    from .validation import plot_compare, plot_residuals
+    out = Path(out)
+    stem = out.with_suffix("")
+    plots = {}
+    for i, e in enumerate(report.validation):
+        tag = f".{i + 1}" if len(report.validation) > 1 else ""
+        plots[Path(f"{stem}.compare{tag}.png")] = figure_png(plot_compare(e, report.comparisons[e.name]))
+        plots[Path(f"{stem}.residuals{tag}.png")] = figure_png(plot_residuals(report.residual_tests[e.name]))
+    for path in (out, *plots):
+        check_output_path(path, force=force)
+    save_model(out, report.model, experiments=report.estimation, figures=report.figures, force=force)
+    atomic_write_group(plots, force=force)
+    return [str(out), *map(str, plots)]
