@@ -92,7 +92,16 @@ def bench_batch(params) -> None:
            "finite": bool(np.isfinite(states).all()), "target": "<= 10 s on 2 cores"})
 
 
-BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch}
+def bench_identification(params) -> None:
+    """ARX and subspace on 100,000 samples beside SIPPY / nfoursid; the grey-box fit."""
+    import bench_identify
+    from bench_greybox import bench_greybox
+    _emit(bench_identify.bench_arx())
+    _emit(bench_identify.bench_subspace())
+    _emit(bench_greybox())
+
+
+BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch, "identify": bench_identification}
 
 
 def main(argv=None) -> int:

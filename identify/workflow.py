@@ -1,9 +1,9 @@
 """From stand-data files to a validated model file: what ``tlw identify`` runs.
 
 Steps: read the files (tlw format, or foreign through a column mapping) as experiments; split
-each into estimation and validation parts (or take separate validation files); remove the
-estimation data's operating point (mean of each signal; recorded in the model's settings so
-the design layer can add it back); fit the chosen structure on all estimation parts together;
+each into estimation and validation parts (or take separate validation files); remove each
+record's operating point (mean of each signal; the estimation data's is recorded in the model's
+settings so the design layer can add it back); fit the chosen structure on all estimation parts together;
 then validate on every validation part: fit % in free-run simulation and in 1- and 10-step
 prediction (the mode named with each figure), residual whiteness and input-residual
 independence.
@@ -94,11 +94,23 @@ def _fit_frf(est: Sequence[Experiment], order: tuple[int, ...], integrator: bool
 def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[Experiment], *,
                          structure: str, order: tuple[int, ...] | None = None,
                          integrator: bool = False, remove_means: bool = True,
-                         horizons: tuple[int, ...] = (1, 10)) -> IdentificationReport:
-    """Fit a linear structure on the estimation experiments and validate it."""
+                         decimate: int = 1, horizons: tuple[int, ...] = (1, 10)) -> IdentificationReport:
+    """Fit a linear structure on the estimation experiments and validate it.
+
+    ``decimate`` > 1 low-passes (zero phase) and keeps every n-th sample first: the stand's
+    1 kHz is far above the hydraulic modes (4 Hz), and least squares at 1 kHz weights the
+    high frequencies where the plant has no gain (measured on the bundled PRBS data: ARX(4,4,1)
+    55 % fit at 1 kHz, 87 % at 100 Hz).
+    """
+    from .preprocess import decimate as _decimate
     from .validation import compare, residual_analysis
     if not estimation:
         raise IdentificationError("estimation: expected at least one experiment")
+    if int(decimate) != decimate or decimate < 1:
+        raise IdentificationError(f"decimate: expected an integer >= 1, got {decimate}")
+    if decimate > 1:
+        estimation = [_decimate(e, int(decimate)) for e in estimation]
+        validation = [_decimate(e, int(decimate)) for e in validation]
     order = parse_order(structure, None) if order is None else tuple(order)
     if remove_means:
         u = np.concatenate([e.u for e in estimation])
@@ -107,14 +119,17 @@ def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[
     else:
         off_u, off_y = np.zeros(estimation[0].u.shape[1]), np.zeros(estimation[0].y.shape[1])
     est = _center(estimation, off_u, off_y)
-    val = _center(validation, off_u, off_y)
+    # Each validation record about its own operating point (as MATLAB's detrend on each data
+    # set): for an integrating plant the estimation mean leaves a small input bias that the
+    # free run integrates into drift.
+    val = [_center([e], e.u.mean(axis=0), e.y.mean(axis=0))[0] for e in validation] if remove_means else list(validation)
     if structure == "frf":
         model = _fit_frf(est, order, integrator)
     else:
         model = _linear_estimator(structure, order, integrator).fit(est if len(est) > 1 else est[0]).model_
     settings = dict(model.settings)
     settings.update(structure=structure, order=list(order), integrator=integrator,
-                    input_offsets=off_u.tolist(), output_offsets=off_y.tolist())
+                    decimate=int(decimate), input_offsets=off_u.tolist(), output_offsets=off_y.tolist())
     model = type(model)(**{**{f: getattr(model, f) for f in model.__dataclass_fields__}, "settings": settings})
     figures: dict[str, Any] = {"validation": []}
     comparisons, residuals = {}, {}

@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inputs", default="command_V", help="input columns, comma-separated")
     p.add_argument("--outputs", default="stroke_m", help="output columns, comma-separated")
     p.add_argument("--integrator", action="store_true", help="tf/frf: fix a pole at s = 0")
+    p.add_argument("--decimate", type=int, default=1, metavar="N", help="keep every N-th sample after a zero-phase low-pass")
     p.add_argument("--mapping", metavar="TOML", help="column mapping for foreign files")
     p.add_argument("--free", metavar="NAMES", help="greybox: parameters to estimate, comma-separated")
     _add_params(p)
@@ -198,7 +199,7 @@ def _cmd_identify(args) -> None:
         args.files, structure=args.model, order=args.order, validation=args.validation,
         split=args.split, inputs=args.inputs.split(","), outputs=args.outputs.split(","),
         integrator=args.integrator, mapping=args.mapping, free=args.free, params_file=args.params,
-        out=Path(args.out), force=args.force)
+        out=Path(args.out), force=args.force, decimate=args.decimate)
     _emit(args, summary, summary.pop("text"))
 
 

@@ -30,7 +30,8 @@ def _text(structure: str, out: Path, figures: dict) -> str:
 
 def run_identify(files: Sequence[str], *, structure: str, order: str | None, validation, split: float,
                  inputs: Sequence[str], outputs: Sequence[str], integrator: bool, mapping: str | None,
-                 free: str | None, params_file: str | None, out: Path, force: bool) -> dict:
+                 free: str | None, params_file: str | None, out: Path, force: bool,
+                 decimate: int = 1) -> dict:
     if structure not in STRUCTURES:
         raise IdentificationError(f"--model: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not 0.0 < split < 1.0:
@@ -54,7 +55,8 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
     else:
         pairs = [e.split(split) for e in exps]
         est, val = [p[0] for p in pairs], [p[1] for p in pairs]
-    report = identify_experiments(est, val, structure=structure, order=order_values, integrator=integrator)
+    report = identify_experiments(est, val, structure=structure, order=order_values, integrator=integrator,
+                                  decimate=decimate)
     written = write_identification(report, out, force=force)
     return {"model": str(out), "figures": report.figures, "files": written,
             "text": _text(structure, out, report.figures)}
