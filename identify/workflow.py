@@ -86,9 +86,12 @@ def _linear_estimator(structure: str, order: tuple[int, ...], integrator: bool):
 
 
 def _fit_frf(est: Sequence[Experiment], order: tuple[int, ...], integrator: bool):
-    from .frf import FRFFit, estimate_frf
-    frfs = [estimate_frf(e) for e in est]
-    return FRFFit(order[0], order[1], integrator=integrator).fit(frfs[0]).model_
+    from .frf import estimate_frf
+    from .frf_fit import FRFFit
+    frf = estimate_frf(est[0])
+    # One period gives no spread to weight by: then the fit is unweighted.
+    weighting = "coherence" if frf.n_averages >= 2 else None
+    return FRFFit(order[0], order[1], integrator=integrator, weighting=weighting).fit(frf).model_
 
 
 def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[Experiment], *,

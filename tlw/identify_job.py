@@ -50,13 +50,21 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
                 "text": _text(structure, out, figures) + "\n" + fit.summary().to_string()}
     order_values = parse_order(structure, order)
     exps = read_experiments(files, inputs=inputs, outputs=outputs, mapping=col_map)
+    note = None
     if validation:
         est, val = exps, read_experiments(validation, inputs=inputs, outputs=outputs, mapping=col_map)
+    elif structure == "frf":
+        # An FRF needs whole periods of the multisine (often the whole record): fit on the
+        # whole files and say that the figures are on the estimation data.
+        est, val = exps, exps
+        note = "frf: no --validation files given; figures are on the estimation data"
     else:
         pairs = [e.split(split) for e in exps]
         est, val = [p[0] for p in pairs], [p[1] for p in pairs]
     report = identify_experiments(est, val, structure=structure, order=order_values, integrator=integrator,
                                   decimate=decimate)
+    if note:
+        report.figures.setdefault("warnings", []).append(note)
     written = write_identification(report, out, force=force)
     return {"model": str(out), "figures": report.figures, "files": written,
             "text": _text(structure, out, report.figures)}
