@@ -25,7 +25,8 @@ from numba import njit, prange
 from .layout import N_STATES
 from .model import rhs
 
-__all__ = ["integrate", "integrate_batch", "METHODS", "STATUS_OK", "STATUS_STEP_TOO_SMALL"]
+__all__ = ["integrate", "integrate_batch", "make_stepper", "METHODS", "STATUS_OK",
+           "STATUS_STEP_TOO_SMALL"]
 
 STATUS_OK = 0
 STATUS_STEP_TOO_SMALL = 1
@@ -185,3 +186,25 @@ def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
     a, b, e, expo, span = _method(method)
     return _batch(np.ascontiguousarray(y0s, float), np.ascontiguousarray(us, float), float(dt),
                   np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, span, STATE_SCALE)
+
+
+@njit(cache=True)
+def _step_one(y, u, dt, p, rtol, a, b, e, expo, scale, out, cmd):
+    cmd[0] = u
+    cmd[1] = u
+    status, _, _ = _integrate_one(y, cmd, dt, p, rtol, a, b, e, expo, False, scale, out)
+    return status
+
+
+def make_stepper(method="bs23"):
+    """A function ``step(y, u, dt, p, rtol) -> (y_next, status)`` that advances the plant by one
+    sample interval with the command held: the closed-loop runner's plant step (about 10 us)."""
+    a, b, e, expo, _ = _method(method)
+    out = np.empty((2, N_STATES))
+    cmd = np.empty(2)
+
+    def step(y, u, dt, p, rtol):
+        status = _step_one(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e, expo,
+                           STATE_SCALE, out, cmd)
+        return out[1].copy(), status
+    return step
