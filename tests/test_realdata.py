@@ -6,6 +6,8 @@ the robot arm's "94-96 % fit at order 6-8", and for EMPS the inverse-dynamics pa
 closed-loop simulation of the validation record (with force pulses).
 """
 
+import os
+
 import numpy as np
 import pytest
 import scipy.io
@@ -21,6 +23,9 @@ try:
     ROOT = realdata.real_data_root()
 except Exception:  # noqa: BLE001
     ROOT = None
+# On CI the shared folder lies beside the clone: there a missing data set is a failure.
+if ROOT is None and os.environ.get("CI"):
+    raise RuntimeError("shared/data/real not found beside the project (set TLW_REAL_DATA)")
 pytestmark = pytest.mark.skipif(ROOT is None, reason="shared/data/real not found")
 
 
