@@ -21,6 +21,8 @@ EXAMPLES = """examples:
   tlw simulate --signal prbs --duration 10 --seed 1 --out run.csv
   tlw linearise --stroke 2.0 --command 1.0 --json
   tlw identify data/prbs_payload0kg.csv --model arx --order 4,4,1 --out model.json
+  tlw design --controller deadbeat --out design_out
+  tlw design --controller all --model model.json --out design_out
   tlw pipeline --out out
 """
 
@@ -98,6 +100,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--free", metavar="NAMES", help="greybox: parameters to estimate, comma-separated")
     _add_params(p)
     _add_out(p, "model file to write (JSON); plots go beside it")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("design", help="design controllers, run them on the nonlinear plant, sweep the load")
+    p.add_argument("--controller", required=True, metavar="NAME",
+                   help="pi, pid, statefb, lqr, deadbeat, mpc, adaptive, fuzzy or all")
+    p.add_argument("--model", metavar="FILE", help="identified model file (default: the plant's linearisation)")
+    _add_params(p)
+    p.add_argument("--sample-time", type=float, metavar="T", help="controller sample time [s] (default: the stand's)")
+    p.add_argument("--out", default="design_out", metavar="DIR", help="output directory (default design_out)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("examples", help="regenerate the bundled example experiments (data/)")
@@ -203,6 +215,13 @@ def _cmd_identify(args) -> None:
     _emit(args, summary, summary.pop("text"))
 
 
+def _cmd_design(args) -> None:
+    from tlw.design_job import run_design
+    summary = run_design(args.controller, model=args.model, params_file=args.params,
+                         sample_time_s=args.sample_time, out=Path(args.out), force=args.force)
+    _emit(args, summary, summary.pop("text"))
+
+
 def _cmd_examples(args) -> None:
     from tlw.plant.outputs import write_examples
     files = write_examples(_params(args), Path(args.out), force=args.force)
@@ -218,6 +237,7 @@ def _cmd_pipeline(args) -> None:
 _COMMANDS = {
     "kinematics": _cmd_kinematics, "fig3": _cmd_fig3, "fig56": _cmd_fig56,
     "simulate": _cmd_simulate, "linearise": _cmd_linearise, "identify": _cmd_identify,
+    "design": _cmd_design,
     "examples": _cmd_examples,
     "pipeline": _cmd_pipeline,
 }
@@ -227,10 +247,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from tlw.plant.atomic import OutputError
+    from tlw.design.base import DesignError
     from tlw.identify.experiment import IdentificationError
     from tlw.plant.errors import ParameterError, SignalError, StandDataError
     user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError,
-                   IdentificationError)
+                   IdentificationError, DesignError)
     try:
         _COMMANDS[args.subcommand](args)
     except user_errors as exc:

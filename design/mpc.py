@@ -1,0 +1,468 @@
+"""Linear model-predictive position control (MPC) of the valve-controlled cylinder.
+
+Each sample the controller
+
+1. corrects its steady-state Kalman filter with the measured stroke (a deviation from the
+   operating point: ``operating_stroke_m``, or the first measurement when not given); the
+   filter runs on the design model augmented with a constant disturbance ``d`` -- at the
+   plant input [V] (default) or at its output [m] (Pannocchia & Rawlings, AIChE J. 49(2),
+   2003; Maeder, Borrelli & Morari, Automatica 45(10), 2009);
+2. computes the target ``(x_s, u_s)`` of the reference, clipped to the stroke limits, from the
+   steady-state equations with the estimated ``d`` (the offset-free target, Muske & Badgwell,
+   J. Process Control 12, 2002); or, with ``offset_free="integral"``, augments the
+   prediction with the integral of the tracking error instead (no disturbance state);
+3. solves the QP over ``horizon`` samples for the input sequence and applies its first
+   element: cost ``Q_output (y - r)^2 + Q_velocity (dy/dt)^2 + R_rate (du)^2 + R_input
+   (u - u_s)^2`` with a terminal cost (the Riccati cost-to-go by default, so that without
+   active constraints the MPC is the LQ regulator); hard input and input-rate limits; soft
+   stroke limits (one slack [m] over the horizon, penalised ``slack_weights = (L1, L2)``:
+   the L1 weight makes the penalty exact, Kerrigan & Maciejowski, CDC 2000);
+4. adds the inverse of the amplifier's dead zone to the command (``dead_zone=True``); the
+   QP's input limit is then ``command_limit_V - dead_zone_V``, so that the compensated
+   command stays within the limit.
+
+Two solver paths give the same inputs (tested to 1e-5 V):
+
+- ``"osqp-direct"`` (the online path): the condensed QP (``horizon`` inputs, one slack, about
+  ``4 horizon`` rows) is built once (:mod:`tlw.design.mpc_qp`) and handed to OSQP once
+  (Stellato et al., Math. Prog. Comp. 12, 2020); each sample only ``q, l, u`` are updated.
+  Before calling OSQP the unconstrained minimiser ``U~ = -H^-1 F z~0`` (precomputed gain) is
+  checked against every constraint: when it satisfies them with zero slack it *is* the QP's
+  solution (a strictly convex QP whose constraints are all inactive at the unconstrained
+  optimum), and OSQP is not called (status ``"unconstrained"``). OSQP runs with tight
+  tolerances and solution polishing, warm-started from the previous sample.
+- ``"cvxpy"``: the sparse formulation (states as variables) built once with cvxpy Parameters
+  (estimate, disturbance, reference, previous input, integral, stroke bounds) and re-solved
+  each sample (DPP: no re-canonicalisation; warm start).
+
+A failed solve (an exception, infeasibility, the iteration limit) applies the next input of
+the last good plan, or -- once that plan is used up -- the unconstrained LQ input clipped to
+the limits; it is counted in ``fallbacks_`` and every sample's status is in ``status_log_``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from tlw.design.base import Controller, DeadZoneCompensation, DesignError
+from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matrix, cvxpy_problem, dense_qp,
+                               kalman_gain, prediction_model, solve_dual_active_set, target_map)
+from tlw.design.plant_model import DesignModel
+
+__all__ = ["MPC", "KalmanSettings", "SOLVERS", "ACTIVE_SET_SETTINGS", "OSQP_SETTINGS",
+           "CVXPY_SETTINGS"]
+
+SOLVERS = ("active-set", "osqp-direct", "cvxpy")
+#: Settings of the direct OSQP path (any can be overridden with ``solver_settings``).
+OSQP_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polishing": True,
+                 "polish_refine_iter": 5, "verbose": False, "check_termination": 5}
+#: Settings of the cvxpy path: solver and its options.
+CVXPY_SETTINGS = {"solver": "OSQP", "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000,
+                  "polishing": True}
+#: Settings of the dense dual active-set path.
+ACTIVE_SET_SETTINGS = {"max_iter": 200}
+_OSQP_STATUS = {1: "solved", 2: "solved_inaccurate"}
+_ACTIVE_SET_STATUS = {0: "solved", 1: "primal infeasible", 2: "maximum iterations reached"}
+_CVXPY_STATUS = {"optimal": "solved", "optimal_inaccurate": "solved_inaccurate"}
+
+
+@dataclass(frozen=True)
+class KalmanSettings:
+    """The observer: steady-state Kalman filter on the disturbance-augmented model.
+
+    Parameters
+    ----------
+    disturbance : {"input", "output"}
+        Where the constant disturbance enters: the plant input [V] or the stroke [m]. An output
+        disturbance is not observable on a plant with an integrator (the default model).
+    input_noise_V : float
+        Std of the process noise at the plant input [V].
+    disturbance_noise : float
+        Std of the disturbance's random walk per sample [V, or m for an output disturbance].
+    measurement_noise_m : float or None
+        Std of the stroke measurement [m]; None: the stand's noise and encoder quantum.
+    """
+
+    disturbance: str = "input"
+    input_noise_V: float = 0.05
+    disturbance_noise: float = 0.01
+    measurement_noise_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.disturbance not in ("input", "output"):
+            raise DesignError(f"disturbance: expected 'input' or 'output', got {self.disturbance!r}")
+        for name in ("input_noise_V", "disturbance_noise", "measurement_noise_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise DesignError(f"{name}: expected a positive number, got {v}")
+
+
+def _positive(name: str, value: float, *, zero_ok: bool = True) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
+        raise DesignError(f"{name}: expected a {'non-negative' if zero_ok else 'positive'} "
+                          f"finite number, got {value}")
+    return v
+
+
+class MPC(Controller):
+    """Linear MPC of the stroke [m] from the valve command [V] (see the module docstring).
+
+    Parameters
+    ----------
+    design_model : DesignModel
+        The linear model (its ``sys_d`` at the controller's sample time) and the plant's
+        parameters (stroke range, command limit, dead zone).
+    horizon : int
+        Prediction and control horizon [samples].
+    Q_output : float
+        Weight of the stroke error [1/m^2].
+    Q_velocity : float
+        Weight of the stroke rate [s^2/m^2] (damps the approach; 0 for none).
+    R_rate, R_input : float
+        Weights of the input's change per sample and of its distance to the target [1/V^2].
+    command_limit_V : float or None
+        Command limit [V]; None: the valve's (10 V).
+    rate_limit_V_per_sample : float or None
+        Hard limit of the input's change per sample [V]; None: none.
+    stroke_limits_m : (float, float) or None
+        Soft limits of the stroke [m]; None: the plant's stroke range; an infinite bound drops
+        its rows, ``(-inf, inf)`` all of them.
+    slack_weights : (float, float)
+        L1 [1/m] and quadratic [1/m^2] penalty of the stroke slack.
+    terminal_cost : {"dare", "output"}
+        Riccati cost-to-go, or the stage weight at ``k = N``.
+    offset_free : {"disturbance", "integral"}
+        Disturbance model and target, or an integral of the tracking error (weight
+        ``Q_integral`` [1/(m s)^2]) with a plain Kalman filter.
+    observer : KalmanSettings or None
+        The observer's noise model; None: the defaults.
+    dead_zone : bool
+        Add the inverse of the amplifier's dead zone to the command.
+    solver : {"osqp-direct", "cvxpy"}
+    warm_start : bool
+    operating_stroke_m : float or None
+        The stroke of the linearisation [m]; None: the first measurement.
+    solver_settings : dict or None
+        Overrides of :data:`OSQP_SETTINGS` or :data:`CVXPY_SETTINGS`.
+    unconstrained_shortcut : bool
+        On the direct path, skip OSQP when the unconstrained minimiser is feasible.
+    """
+
+    name = "mpc"
+
+    def __init__(self, design_model: DesignModel, *, horizon: int = 20, Q_output: float = 1e4,
+                 Q_velocity: float = 10.0, R_rate: float = 1e-2, R_input: float = 1e-2,
+                 command_limit_V: float | None = None,
+                 rate_limit_V_per_sample: float | None = None,
+                 stroke_limits_m: tuple[float, float] | None = None,
+                 slack_weights: tuple[float, float] = (1e6, 1e9), terminal_cost: str = "dare",
+                 offset_free: str = "disturbance", Q_integral: float = 1e5,
+                 observer: KalmanSettings | None = None, dead_zone: bool = True,
+                 solver: str = "active-set", warm_start: bool = True,
+                 operating_stroke_m: float | None = None, solver_settings: dict | None = None,
+                 unconstrained_shortcut: bool = True) -> None:
+        if not isinstance(design_model, DesignModel):
+            raise DesignError(f"design_model: expected a DesignModel, got {type(design_model).__name__}")
+        limit = design_model.command_limit_V if command_limit_V is None else command_limit_V
+        super().__init__(design_model.sample_time_s, limit)
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise DesignError(f"horizon: expected a positive integer, got {horizon!r}")
+        if solver not in SOLVERS:
+            raise DesignError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+        if terminal_cost not in ("dare", "output"):
+            raise DesignError(f"terminal_cost: expected 'dare' or 'output', got {terminal_cost!r}")
+        if offset_free not in ("disturbance", "integral"):
+            raise DesignError(f"offset_free: expected 'disturbance' or 'integral', got {offset_free!r}")
+        self.horizon = int(horizon)
+        self.weights = {"Q_output": _positive("Q_output", Q_output, zero_ok=False),
+                        "Q_velocity": _positive("Q_velocity", Q_velocity),
+                        "R_rate": _positive("R_rate", R_rate), "R_input": _positive("R_input", R_input)}
+        if offset_free == "integral":
+            self.weights["Q_integral"] = _positive("Q_integral", Q_integral, zero_ok=False)
+        if self.weights["R_rate"] + self.weights["R_input"] <= 0:
+            raise DesignError("R_rate, R_input: expected at least one positive input weight, got 0, 0")
+        self.rate_limit_V = (None if rate_limit_V_per_sample is None
+                             else _positive("rate_limit_V_per_sample", rate_limit_V_per_sample, zero_ok=False))
+        g = design_model.params.geometry
+        lo, hi = (g.stroke_min_m, g.stroke_max_m) if stroke_limits_m is None else stroke_limits_m
+        if not (float(lo) < float(hi)):
+            raise DesignError(f"stroke_limits_m: expected (low, high) with low < high, got {stroke_limits_m}")
+        self.stroke_limits_m = (float(lo), float(hi))
+        self.slack_weights = (_positive("slack L1 weight", slack_weights[0]),
+                              _positive("slack L2 weight", slack_weights[1], zero_ok=False))
+        self.terminal_cost, self.offset_free, self.solver = terminal_cost, offset_free, solver
+        self.observer = KalmanSettings() if observer is None else observer
+        if not isinstance(self.observer, KalmanSettings):
+            raise DesignError(f"observer: expected KalmanSettings, got {type(self.observer).__name__}")
+        self.dead_zone_V = design_model.dead_zone_V if dead_zone else 0.0
+        self._dzc = DeadZoneCompensation(self.dead_zone_V)
+        self.input_limit_V = self.command_limit_V - self.dead_zone_V
+        if self.input_limit_V <= 0:
+            raise DesignError(f"command_limit_V: expected more than the dead zone {self.dead_zone_V} V, "
+                              f"got {self.command_limit_V}")
+        self.warm_start, self.unconstrained_shortcut = bool(warm_start), bool(unconstrained_shortcut)
+        self.operating_stroke_m = operating_stroke_m
+        base = {"active-set": ACTIVE_SET_SETTINGS, "osqp-direct": OSQP_SETTINGS,
+                "cvxpy": CVXPY_SETTINGS}[solver]
+        given = dict(solver_settings or {})
+        if solver == "cvxpy" and given.get("solver", "OSQP") != "OSQP":
+            base = {}                      # another cvxpy solver: only the options given
+        self.solver_settings = {**base, **given}
+        self.design_source = design_model.source
+        self._build(design_model)
+        self._reset()
+
+    # ----------------------------------------------------------------------------------- build
+    def _build(self, dm: DesignModel) -> None:
+        a, b, c, self._t = balance(np.asarray(dm.sys_d.A, float), np.asarray(dm.sys_d.B, float),
+                             np.asarray(dm.sys_d.C, float))
+        if b.shape[1] != 1 or c.shape[0] != 1:
+            raise DesignError(f"design_model: expected one input and one output, got "
+                              f"{b.shape[1]} and {c.shape[0]}")
+        integral = self.offset_free == "integral"
+        disturbance = self.observer.disturbance
+        try:
+            self.model_ = prediction_model(
+                a, b, c, q_output=self.weights["Q_output"], q_velocity=self.weights["Q_velocity"],
+                r_rate=self.weights["R_rate"], r_input=self.weights["R_input"],
+                disturbance=disturbance, sample_time_s=self.sample_time_s, terminal=self.terminal_cost,
+                integral_weight=self.weights.get("Q_integral") if integral else None)
+            self._m_r, self._m_d = target_map(self.model_)
+            meas = self.observer.measurement_noise_m
+            if meas is None:
+                st = dm.params.stand
+                meas = math.hypot(st.position_noise_m, st.position_quantum_m / math.sqrt(12.0))
+            self._gain = kalman_gain(self.model_.a, self.model_.b, self.model_.c, self.model_.bd,
+                                     self.model_.cd, input_noise=self.observer.input_noise_V,
+                                     disturbance_noise=self.observer.disturbance_noise,
+                                     measurement_noise=meas, with_disturbance=not integral)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise DesignError(f"MPC design from {dm.source}: {exc}") from None
+        self.qp_ = condense(self.model_, self.horizon)
+        lo, hi = self.stroke_limits_m
+        self._stroke = bool(np.isfinite(lo) or np.isfinite(hi))
+        self._rate = self.rate_limit_V is not None
+        self._a_qp = constraint_matrix(self.qp_, rate=self._rate, stroke=self._stroke)
+        n_h = self.horizon
+        self._a_u = np.ascontiguousarray(self._a_qp[:, :n_h])     # rows on U~ (slack 0)
+        self._f2 = 2.0 * self.qp_.f
+        self._kfull = self.qp_.kfull
+        self._n_rate0 = n_h if self._rate else -1                 # the row of u~_0 - u~_prev
+        self._n_out0 = n_h * (2 if self._rate else 1)             # first stroke row
+        nv = n_h + int(self._stroke)
+        p = np.zeros((nv, nv))
+        p[:n_h, :n_h] = 2.0 * self.qp_.h
+        if self._stroke:
+            p[n_h, n_h] = 2.0 * self.slack_weights[1] * STROKE_UNIT_M ** 2
+        self._p_qp = sp.csc_matrix(np.triu(p))
+        self._q_qp = np.zeros(nv)
+        if self._stroke:
+            self._q_qp[n_h] = self.slack_weights[0] * STROKE_UNIT_M
+        m = self._a_qp.shape[0]
+        self._l = np.full(m, -np.inf)
+        self._u = np.full(m, np.inf)
+        self._l[:n_h] = -self.input_limit_V
+        self._u[:n_h] = self.input_limit_V
+        if self._rate:
+            self._l[n_h:2 * n_h] = -self.rate_limit_V
+            self._u[n_h:2 * n_h] = self.rate_limit_V
+        if self._stroke:
+            self._l[-1], self._u[-1] = 0.0, np.inf
+        self._dense = dense_qp(p, self._a_qp) if self.solver == "active-set" else None
+        self._x_out = np.empty(nv)
+        self._cvx = None
+        if self.solver == "cvxpy":
+            self._cvx = cvxpy_problem(self.model_, n_h, self._m_r, self._m_d,
+                                      input_limit_V=self.input_limit_V, rate_limit_V=self.rate_limit_V,
+                                      stroke=self._stroke, slack_l1=self.slack_weights[0],
+                                      slack_l2=self.slack_weights[1])
+            if not self._cvx[0].is_dpp():
+                raise DesignError("cvxpy problem: expected a DPP problem (canonicalised once)")
+
+    def _setup_osqp(self) -> None:
+        self._osqp = osqp.OSQP()
+        settings = {k: v for k, v in self.solver_settings.items()}
+        settings["warm_starting"] = self.warm_start
+        self._osqp.setup(self._p_qp, self._q_qp.copy(), sp.csc_matrix(self._a_qp),
+                         np.maximum(self._l, -1e30), np.minimum(self._u, 1e30), **settings)
+
+    # ----------------------------------------------------------------------------------- run
+    def _reset(self) -> None:
+        n = self.model_.a.shape[0]
+        self._x = np.zeros(n)               # x^_k|k-1 (balanced coordinates, deviations)
+        self._d = 0.0
+        self._xi = 0.0
+        self._u_prev = 0.0
+        self._y_op = self.operating_stroke_m
+        self._plan: np.ndarray | None = None
+        self._plan_age = 0
+        self.fallbacks_ = 0
+        self.status_log_: list[str] = []
+        self.estimate_: dict[str, float] = {}
+        if self.solver == "osqp-direct":
+            self._setup_osqp()
+
+    def _step(self, reference_m: float, measurement: np.ndarray) -> float:
+        y = float(measurement[0])
+        if self._y_op is None:
+            self._y_op = y
+        ydev = y - self._y_op
+        mdl, n, n_h = self.model_, self.model_.a.shape[0], self.horizon
+        # 1. observer correction
+        innov = ydev - (mdl.c[0] @ self._x + mdl.cd * self._d)
+        self._x = self._x + self._gain[:n] * innov
+        if self.offset_free == "disturbance":
+            self._d += self._gain[n] * innov
+        # 2. target
+        lo = self.stroke_limits_m[0] - self._y_op
+        hi = self.stroke_limits_m[1] - self._y_op
+        r = min(max(reference_m - self._y_op, lo), hi)
+        s = self._m_r * r + self._m_d * self._d
+        us = s[n]
+        z0 = np.empty(mdl.az.shape[0])
+        z0[:n] = self._x - s[:n]
+        z0[n] = self._u_prev - us
+        if mdl.integral:
+            z0[n + 1] = self._xi
+        # 3. QP
+        if self.solver == "active-set":
+            status, plan = self._solve_dense(z0, us, r, lo, hi)
+        elif self.solver == "osqp-direct":
+            status, plan = self._solve_direct(z0, us, r, lo, hi)
+        else:
+            status, plan = self._solve_cvxpy(r, lo, hi)
+        if plan is None:
+            u = self._fallback(z0, us, status)
+        else:
+            self._plan, self._plan_age = plan, 0
+            u = float(plan[0])
+            self.status_log_.append(status)
+        # 4. observer prediction, integral
+        x_now = self._x
+        self._x = mdl.a @ self._x + mdl.b * u + mdl.bd * self._d
+        if mdl.integral and abs(u) < self.input_limit_V * (1.0 - 1e-6):
+            self._xi -= self.sample_time_s * (ydev - r)         # conditional integration
+        self._u_prev = u
+        self.estimate_ = {"state": self._t * x_now, "disturbance": self._d,
+                          "target_state": self._t * s[:n], "target_input_V": us,
+                          "reference_m": r + self._y_op, "integral_m_s": self._xi}
+        return self._dzc(u)
+
+    def _bounds(self, z0: np.ndarray, us: float, r: float, lo: float, hi: float):
+        l, u, n_h = self._l, self._u, self.horizon
+        l[:n_h] = -self.input_limit_V - us
+        u[:n_h] = self.input_limit_V - us
+        if self._rate:
+            up = self._u_prev - us
+            l[n_h] = up - self.rate_limit_V
+            u[n_h] = up + self.rate_limit_V
+        if self._stroke:
+            free = (r + self.qp_.phi_y @ z0) / STROKE_UNIT_M
+            k = self._n_out0
+            l[k:k + n_h] = lo / STROKE_UNIT_M - free
+            u[k + n_h:k + 2 * n_h] = hi / STROKE_UNIT_M - free
+        return l, u
+
+    def _shortcut(self, z0, l, u):
+        """The unconstrained minimiser, if it meets every constraint with zero slack."""
+        if not self.unconstrained_shortcut:
+            return None
+        du = self._kfull @ z0
+        ax = self._a_u @ du
+        return du if np.all(ax >= l) and np.all(ax <= u) else None
+
+    def _solve_dense(self, z0, us, r, lo, hi):
+        l, u = self._bounds(z0, us, r, lo, hi)
+        du = self._shortcut(z0, l, u)
+        if du is not None:
+            return "unconstrained", du + us
+        q = self._q_qp
+        q[:self.horizon] = self._f2 @ z0
+        d = self._dense
+        try:
+            code = solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, l, u,
+                                         int(self.solver_settings["max_iter"]), self._x_out)
+        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
+            return f"error: {type(exc).__name__}: {exc}", None
+        if code != 0:
+            return _ACTIVE_SET_STATUS[code], None
+        return "solved", self._x_out[:self.horizon] + us
+
+    def _solve_direct(self, z0, us, r, lo, hi):
+        l, u = self._bounds(z0, us, r, lo, hi)
+        du = self._shortcut(z0, l, u)
+        if du is not None:
+            return "unconstrained", du + us
+        q = self._q_qp
+        q[:self.horizon] = self._f2 @ z0
+        try:
+            self._osqp.update(q=q, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30))
+            res = self._osqp.solve(raise_error=False)
+        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
+            return f"error: {type(exc).__name__}: {exc}", None
+        status = _OSQP_STATUS.get(res.info.status_val, str(res.info.status))
+        if status not in ("solved", "solved_inaccurate") or not np.all(np.isfinite(res.x)):
+            return status, None
+        return status, res.x[:self.horizon] + us
+
+    def _solve_cvxpy(self, r, lo, hi):
+        prob, par, uvar = self._cvx
+        par["x_hat"].value = self._x
+        par["d"].value = self._d
+        par["r"].value = r
+        par["u_prev"].value = self._u_prev
+        par["xi"].value = self._xi
+        par["lo"].value = lo if np.isfinite(lo) else -1e6
+        par["hi"].value = hi if np.isfinite(hi) else 1e6
+        opts = dict(self.solver_settings)
+        solver = opts.pop("solver")
+        try:
+            prob.solve(solver=solver, warm_start=self.warm_start, **opts)
+        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
+            return f"error: {type(exc).__name__}: {exc}", None
+        status = _CVXPY_STATUS.get(prob.status, str(prob.status))
+        if status not in ("solved", "solved_inaccurate") or uvar.value is None:
+            return status, None
+        return status, np.array(uvar.value, float)
+
+    def _fallback(self, z0: np.ndarray, us: float, status: str) -> float:
+        self.fallbacks_ += 1
+        if self._plan is not None and self._plan_age + 1 < len(self._plan):
+            self._plan_age += 1
+            self.status_log_.append(f"fallback ({status}): shifted plan")
+            return float(self._plan[self._plan_age])
+        u = us + float(self.qp_.k_lq @ z0)
+        if self._rate:
+            u = min(max(u, self._u_prev - self.rate_limit_V), self._u_prev + self.rate_limit_V)
+        self.status_log_.append(f"fallback ({status}): clipped LQ")
+        return min(max(u, -self.input_limit_V), self.input_limit_V)
+
+    # ----------------------------------------------------------------------------------- report
+    def describe(self) -> dict[str, Any]:
+        """Horizon, weights, constraint set, solver and the fallback count, JSON-able."""
+        lo, hi = self.stroke_limits_m
+        out = super().describe()
+        out.update({
+            "design_model": self.design_source, "horizon": self.horizon, "weights": dict(self.weights),
+            "terminal_cost": self.terminal_cost, "offset_free": self.offset_free,
+            "observer": asdict(self.observer),
+            "constraints": {
+                "input_V": [-self.input_limit_V, self.input_limit_V],
+                "rate_V_per_sample": self.rate_limit_V,
+                "stroke_m_soft": [lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None],
+                "slack_weights_L1_L2": list(self.slack_weights)},
+            "dead_zone_V": self.dead_zone_V,
+            "solver": self.solver, "solver_settings": dict(self.solver_settings),
+            "warm_start": self.warm_start, "unconstrained_shortcut": self.unconstrained_shortcut,
+            "qp_size": {"variables": int(self._a_qp.shape[1]), "constraints": int(self._a_qp.shape[0])},
+            "operating_stroke_m": self._y_op, "steps": len(self.status_log_),
+            "fallbacks": self.fallbacks_, "status_counts": dict(Counter(self.status_log_))})
+        return out

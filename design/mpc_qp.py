@@ -1,0 +1,454 @@
+"""The linear algebra of the MPC: prediction model, cost, target, observer and the condensed QP.
+
+Everything here is computed once, when the controller is built; :mod:`tlw.design.mpc` only
+evaluates the affine maps each sample. Notation (deviations from the operating point):
+
+- plant ``x+ = A x + B u + Bd d``, stroke ``y = C x + Cd d``, with ``d`` a constant
+  disturbance: an input disturbance (``Bd = B, Cd = 0``) or an output one (``Bd = 0, Cd = 1``)
+  (Pannocchia & Rawlings, AIChE J. 49(2), 2003; Maeder, Borrelli & Morari, Automatica 45(10),
+  2009);
+- the controller's state ``z = [x; u_prev]`` (and ``xi``, the integral of the tracking error
+  [m s], for integral action), so that the rate of the input is a function of ``(z, u)``;
+- the stage cost ``l(z, u) = q (C x - r)^2 + r_rate (u - u_prev)^2 + r_input (u - u_s)^2
+  (+ q_int xi^2)``, summed over ``k = 0 .. N-1``, plus a terminal cost ``z_N' P z_N`` in the
+  deviations from the target ``(x_s, u_s)`` -- ``P`` the stage weight (the output also counted
+  at ``k = N``) or the solution of the discrete algebraic Riccati equation (then the
+  unconstrained MPC is the infinite-horizon LQ regulator);
+- the condensed QP over the deviations ``U~ = U - u_s`` [V]: ``min U~' H U~ + g(z~0)' U~``, with
+  ``g = 2 F z~0`` and the output predictions ``y~ = Phi_y z~0 + Gamma_y U~`` for ``k = 1 .. N``.
+
+The model's states are rescaled by a diagonal similarity transform (:func:`balance`): the
+linearised plant mixes metres and pascals (entries from 1e-8 to 1e5), which the Riccati
+equations and the QP do not like.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from numba import njit
+
+__all__ = ["balance", "PredictionModel", "CondensedQP", "prediction_model", "condense",
+           "constraint_matrix", "STROKE_UNIT_M", "target_map", "kalman_gain", "dare_terminal", "cvxpy_problem", "DenseQP", "dense_qp",
+           "solve_dual_active_set"]
+
+
+def balance(a: np.ndarray, b: np.ndarray, c: np.ndarray, n_samples: int = 1000
+            ) -> tuple[np.ndarray, ...]:
+    """Diagonal similarity ``x = T x_b`` that gives every state the size of its response to a
+    unit input step over ``n_samples`` samples (powers of two, so exact); returns
+    ``(A_b, B_b, C_b, t)`` with ``T = diag(t)``."""
+    n = a.shape[0]
+    x = np.zeros(n)
+    peak = np.zeros(n)
+    bb = b.reshape(n)
+    for _ in range(n_samples):
+        x = a @ x + bb
+        peak = np.maximum(peak, np.abs(x))
+    ok = np.isfinite(peak) & (peak > 0)
+    t = np.where(ok, 2.0 ** np.round(np.log2(np.where(ok, peak, 1.0))), 1.0)
+    tinv = 1.0 / t
+    return (tinv[:, None] * a * t[None, :], tinv[:, None] * b.reshape(n, -1), c * t[None, :], t)
+
+
+@dataclass(frozen=True, eq=False)
+class PredictionModel:
+    """The controller's augmented prediction model and its stage cost.
+
+    ``a, b`` : the plant (balanced); ``c`` (1, n); ``bd`` (n,), ``cd`` : the disturbance;
+    ``az (nz, nz), bz (nz,)`` : the controller state ``z = [x; u_prev (; xi)]``;
+    ``qz (nz, nz), sz (nz,), rz`` : ``l = z' Qz z + 2 z' Sz u + Rz u^2``; ``pz (nz, nz)`` : the
+    terminal weight; ``cz (nz,)`` : the stroke from ``z``.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    bd: np.ndarray
+    cd: float
+    az: np.ndarray
+    bz: np.ndarray
+    cz: np.ndarray
+    qz: np.ndarray
+    sz: np.ndarray
+    rz: float
+    pz: np.ndarray
+    integral: bool
+
+
+def prediction_model(a, b, c, *, q_output: float, q_velocity: float, r_rate: float,
+                     r_input: float, disturbance: str, integral_weight: float | None,
+                     sample_time_s: float, terminal: str) -> PredictionModel:
+    """Build :class:`PredictionModel` (see the module docstring for the meaning of each term).
+
+    ``q_velocity`` [s^2/m^2] weights the stroke rate over the next sample,
+    ``(y_k+1 - y_k) / Ts = (C (A - I) x_k + C B u_k) / Ts`` (exact in the deviations, since
+    the target is a steady state): it damps the approach and removes the overshoot of an
+    output-only weight."""
+    n = a.shape[0]
+    b = b.reshape(n)
+    c = c.reshape(1, n)
+    bd, cd = (b.copy(), 0.0) if disturbance == "input" else (np.zeros(n), 1.0)
+    integral = integral_weight is not None
+    nz = n + 1 + int(integral)
+    az = np.zeros((nz, nz))
+    az[:n, :n] = a
+    bz = np.zeros(nz)
+    bz[:n] = b
+    bz[n] = 1.0
+    qz = np.zeros((nz, nz))
+    qz[:n, :n] = q_output * (c.T @ c)
+    qz[n, n] = r_rate
+    sz = np.zeros(nz)
+    sz[n] = -r_rate
+    rz = r_rate + r_input
+    cz = np.zeros(nz)
+    cz[:n] = c[0]
+    if q_velocity > 0:
+        ev = np.zeros(nz)
+        ev[:n] = c[0] @ (a - np.eye(n)) / sample_time_s
+        eu = float(c[0] @ b) / sample_time_s
+        qz += q_velocity * np.outer(ev, ev)
+        sz += q_velocity * eu * ev
+        rz += q_velocity * eu * eu
+    if integral:
+        az[n + 1, :n] = -sample_time_s * c[0]     # xi+ = xi + Ts (r - y)
+        az[n + 1, n + 1] = 1.0
+        qz[n + 1, n + 1] = integral_weight
+    pz = dare_terminal(az, bz, qz, sz, rz) if terminal == "dare" else qz.copy()
+    return PredictionModel(a, b, c, bd, cd, az, bz, cz, qz, sz, rz, pz, integral)
+
+
+def dare_terminal(az, bz, qz, sz, rz) -> np.ndarray:
+    """The infinite-horizon cost-to-go ``P`` of the stage cost (scipy's DARE with the cross
+    term)."""
+    p = sla.solve_discrete_are(az, bz[:, None], qz, np.array([[rz]]), s=sz[:, None])
+    return 0.5 * (p + p.T)
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedQP:
+    """``J(U~) = U~' H U~ + 2 (F z~0)' U~ + const`` and the predicted stroke deviations
+    ``y~_k = Phi_y z~0 + Gamma_y U~`` (k = 1..N) [m]; ``k_lq`` (nz,) the first row of the
+    unconstrained minimiser ``U~* = -H^-1 F z~0`` (the finite-horizon LQ gain) and ``kfull``
+    (N, nz) all of it."""
+
+    h: np.ndarray
+    f: np.ndarray
+    phi_y: np.ndarray
+    gamma_y: np.ndarray
+    kfull: np.ndarray
+
+    @property
+    def k_lq(self) -> np.ndarray:
+        return self.kfull[0]
+
+
+def condense(model: PredictionModel, horizon: int) -> CondensedQP:
+    """Eliminate the states: ``Z = Phi z0 + Gamma U`` stacked over ``k = 0 .. N``."""
+    az, bz, nz, n_h = model.az, model.bz, model.az.shape[0], horizon
+    phi = np.zeros(((n_h + 1) * nz, nz))
+    gam = np.zeros(((n_h + 1) * nz, n_h))
+    ak = np.eye(nz)
+    for k in range(n_h + 1):
+        phi[k * nz:(k + 1) * nz] = ak
+        ak = az @ ak
+    for k in range(1, n_h + 1):                 # z_k = A z_{k-1} + B u_{k-1}
+        prev = gam[(k - 1) * nz:k * nz]
+        gam[k * nz:(k + 1) * nz] = az @ prev
+        gam[k * nz:(k + 1) * nz, k - 1] += bz
+    qbar = sla.block_diag(*([model.qz] * n_h + [model.pz]))
+    sbar = np.zeros(((n_h + 1) * nz, n_h))
+    for k in range(n_h):
+        sbar[k * nz:(k + 1) * nz, k] = model.sz
+    h = gam.T @ qbar @ gam + gam.T @ sbar + sbar.T @ gam + model.rz * np.eye(n_h)
+    h = 0.5 * (h + h.T)
+    f = gam.T @ qbar @ phi + sbar.T @ phi
+    cy = sla.block_diag(*([model.cz[None, :]] * (n_h + 1)))[1:, :]   # rows k = 1..N
+    phi_y = cy @ phi
+    gamma_y = cy @ gam
+    kfull = -np.linalg.solve(h, f)
+    return CondensedQP(h, f, phi_y, gamma_y, kfull)
+
+
+def target_map(model: PredictionModel) -> tuple[np.ndarray, np.ndarray]:
+    """The steady state ``(x_s, u_s)`` for a stroke reference ``r`` and a disturbance ``d`` [m, V]:
+    ``[I - A, -B; C, 0] [x_s; u_s] = [Bd d; r - Cd d]`` (Muske & Badgwell, J. Process Control 12,
+    2002). Returns ``(m_r, m_d)`` with ``[x_s; u_s] = m_r r + m_d d``."""
+    n = model.a.shape[0]
+    m = np.zeros((n + 1, n + 1))
+    m[:n, :n] = np.eye(n) - model.a
+    m[:n, n] = -model.b
+    m[n, :n] = model.c[0]
+    if np.linalg.matrix_rank(m) < n + 1:
+        raise ValueError("the model has a zero at z = 1: no steady state gives every stroke")
+    minv = np.linalg.inv(m)
+    rhs_d = np.r_[model.bd, -model.cd]
+    return minv[:, n].copy(), minv @ rhs_d
+
+
+def kalman_gain(a, b, c, bd, cd, *, input_noise: float, disturbance_noise: float,
+                measurement_noise: float, with_disturbance: bool) -> np.ndarray:
+    """Steady-state Kalman gain of the (augmented) model in filtered form: the correction
+    ``x^_k|k = x^_k|k-1 + L (y_k - y^_k|k-1)``. Process noise enters at the plant input (std
+    ``input_noise`` [V]) and, with the disturbance state, as a random walk of ``d``
+    (``disturbance_noise`` per sample) [V or m]; ``measurement_noise`` [m] on the stroke."""
+    n = a.shape[0]
+    if with_disturbance:
+        aa = np.block([[a, bd[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
+        ca = np.r_[c[0], cd][None, :]
+        g = np.zeros((n + 1, 2))
+        g[:n, 0] = b
+        g[n, 1] = 1.0
+        w = np.diag([input_noise ** 2, disturbance_noise ** 2])
+    else:
+        aa, ca = a, c
+        g = b.reshape(n, 1)
+        w = np.array([[input_noise ** 2]])
+    if with_disturbance:
+        # Pannocchia & Rawlings (2003), eq. 7: rank [I - A, -Bd; C, Cd] = n + 1.
+        pr = np.block([[np.eye(n) - a, -bd[:, None]], [c, np.array([[cd]])]])
+        sv = np.linalg.svd(pr, compute_uv=False)
+        if sv[-1] <= 1e-10 * sv[0]:
+            raise ValueError("the disturbance is not observable from the stroke (an output "
+                             "disturbance on a plant with an integrator); use disturbance='input'")
+    p = sla.solve_discrete_are(aa.T, ca.T, g @ w @ g.T, np.array([[measurement_noise ** 2]]))
+    return (p @ ca.T / (ca @ p @ ca.T + measurement_noise ** 2)).reshape(-1)
+
+
+#: The unit of the stroke rows and of their slack in the QP [m]: a micrometre, so that the
+#: rows, the slack's weights and its column are all of order one (OSQP's relative
+#: termination test is otherwise dominated by the slack's L1 weight and stops far too early).
+STROKE_UNIT_M = 1e-6
+
+
+def constraint_matrix(qp: CondensedQP, *, rate: bool, stroke: bool) -> np.ndarray:
+    """Rows of ``l <= A v <= u`` over ``v = [U~; eps]`` (``eps`` [um], the stroke slack, only
+    with ``stroke``): the input ``U~`` (N rows); its rate (N rows: ``u~_0 - u~_prev``, then
+    ``u~_k - u~_k-1``); the stroke in [um] ``Gamma_y U~ + eps >= lo`` and
+    ``Gamma_y U~ - eps <= hi`` (2N rows); ``eps >= 0``."""
+    n_h = qp.h.shape[0]
+    nv = n_h + int(stroke)
+    rows = [np.eye(n_h, nv)]
+    if rate:
+        rows.append(np.eye(n_h, nv) - np.eye(n_h, nv, -1))
+    if stroke:
+        g = np.zeros((n_h, nv))
+        g[:, :n_h] = qp.gamma_y / STROKE_UNIT_M
+        rows += [g + _slack_column(n_h, nv, 1.0), g + _slack_column(n_h, nv, -1.0),
+                 np.eye(1, nv, n_h)]
+    return np.vstack(rows)
+
+
+def _slack_column(n_h: int, nv: int, sign: float) -> np.ndarray:
+    out = np.zeros((n_h, nv))
+    out[:, n_h] = sign
+    return out
+
+
+def cvxpy_problem(model: PredictionModel, horizon: int, m_r: np.ndarray, m_d: np.ndarray, *,
+                  input_limit_V: float, rate_limit_V: float | None, stroke: bool,
+                  slack_l1: float, slack_l2: float):
+    """The same MPC as a sparse cvxpy problem (states as variables), with Parameters for the
+    estimate ``x_hat`` (n), the disturbance ``d``, the clipped reference ``r``, the previous
+    input ``u_prev``, the integral ``xi`` and the stroke bounds ``lo, hi`` (deviations, [m]).
+    Returns ``(problem, parameters dict, u variable)``; DPP, so it is canonicalised once."""
+    import cvxpy as cp   # optional dependency: only the solver="cvxpy" path needs it
+
+    n, n_h, nz = model.a.shape[0], horizon, model.az.shape[0]
+    par = {"x_hat": cp.Parameter(n, name="x_hat"), "d": cp.Parameter(name="d"),
+           "r": cp.Parameter(name="r"), "u_prev": cp.Parameter(name="u_prev"),
+           "xi": cp.Parameter(name="xi"), "lo": cp.Parameter(name="lo"),
+           "hi": cp.Parameter(name="hi")}
+    x = cp.Variable((n_h + 1, n), name="x")
+    u = cp.Variable(n_h, name="u")
+    xs = m_r[:n] * par["r"] + m_d[:n] * par["d"]
+    us = m_r[n] * par["r"] + m_d[n] * par["d"]
+    w = np.block([[model.qz, model.sz[:, None]], [model.sz[None, :], np.array([[model.rz]])]])
+    lw = _psd_factor(w)
+    lp = _psd_factor(model.pz)
+    cons = [x[0] == par["x_hat"]]
+    cost = 0
+    xi = par["xi"]
+    for k in range(n_h):
+        up = par["u_prev"] if k == 0 else u[k - 1]
+        parts = [x[k] - xs, cp.reshape(up - us, (1,), order="C")]
+        if model.integral:
+            parts.append(cp.reshape(xi, (1,), order="C"))
+        zk = cp.hstack(parts)
+        cost += cp.sum_squares(lw @ cp.hstack([zk, cp.reshape(u[k] - us, (1,), order="C")]))
+        cons.append(x[k + 1] == model.a @ x[k] + model.b * u[k] + model.bd * par["d"])
+        if model.integral:
+            xi = xi + model.az[nz - 1, :n] @ (x[k] - xs)      # xi+ = xi - Ts C x~
+    parts = [x[n_h] - xs, cp.reshape(u[n_h - 1] - us, (1,), order="C")]
+    if model.integral:
+        parts.append(cp.reshape(xi, (1,), order="C"))
+    cost += cp.sum_squares(lp @ cp.hstack(parts))
+    cons += [u <= input_limit_V, u >= -input_limit_V]
+    if rate_limit_V is not None:
+        du = cp.hstack([cp.reshape(u[0] - par["u_prev"], (1,), order="C"), u[1:] - u[:-1]])
+        cons += [du <= rate_limit_V, du >= -rate_limit_V]
+    if stroke:
+        eps = cp.Variable(nonneg=True, name="eps_um")
+        y = (x[1:] @ model.c[0] + model.cd * par["d"]) / STROKE_UNIT_M
+        cons += [y <= par["hi"] / STROKE_UNIT_M + eps, y >= par["lo"] / STROKE_UNIT_M - eps]
+        cost += slack_l1 * STROKE_UNIT_M * eps + slack_l2 * STROKE_UNIT_M ** 2 * cp.square(eps)
+    return cp.Problem(cp.Minimize(cost), cons), par, u
+
+
+def _psd_factor(w: np.ndarray) -> np.ndarray:
+    """``L`` with ``L' L = W`` for a symmetric positive semi-definite ``W``."""
+    vals, vecs = np.linalg.eigh(0.5 * (w + w.T))
+    keep = vals > 1e-14 * max(vals.max(), 1e-300)
+    return (vecs[:, keep] * np.sqrt(vals[keep])).T
+
+
+@dataclass(frozen=True, eq=False)
+class DenseQP:
+    """``min 1/2 v' P v + q' v`` s.t. ``l <= A v <= u`` with the factors that the dual
+    active-set method needs, computed once: the one-sided normals ``N = [A; -A]`` scaled to
+    unit ``P^-1``-norm (``scale``), ``P^-1 N'`` and the Gram matrix ``N P^-1 N'``."""
+
+    p_inv: np.ndarray
+    normals: np.ndarray
+    hn: np.ndarray
+    gram: np.ndarray
+    scale: np.ndarray
+
+
+def dense_qp(p: np.ndarray, a: np.ndarray) -> DenseQP:
+    """Precompute :class:`DenseQP` for a positive definite ``P`` and the rows ``A``."""
+    p_inv = np.linalg.inv(p)
+    p_inv = 0.5 * (p_inv + p_inv.T)
+    normals = np.vstack([a, -a])
+    scale = 1.0 / np.sqrt(np.einsum("ij,jk,ik->i", normals, p_inv, normals))
+    normals = normals * scale[:, None]
+    hn = np.ascontiguousarray(p_inv @ normals.T)
+    return DenseQP(p_inv, np.ascontiguousarray(normals), hn, np.ascontiguousarray(normals @ hn),
+                   scale)
+
+
+@njit(cache=True)
+def _chol_append(chol, gram, active, n_act, p):
+    """Extend the Cholesky factor of ``gram[A, A]`` by the row and column of ``p``; returns the
+    new diagonal element squared (<= 0: ``p`` depends on the active constraints)."""
+    for i in range(n_act):
+        acc = gram[active[i], p]
+        for k in range(i):
+            acc -= chol[i, k] * chol[n_act, k]
+        chol[n_act, i] = acc / chol[i, i]
+    d2 = gram[p, p]
+    for k in range(n_act):
+        d2 -= chol[n_act, k] ** 2
+    if d2 > 0:
+        chol[n_act, n_act] = np.sqrt(d2)
+    return d2
+
+
+@njit(cache=True)
+def _chol_solve(chol, n_act, rhs, out):
+    """``out = M^-1 rhs`` with ``M = L L'`` (forward then back substitution)."""
+    for i in range(n_act):
+        acc = rhs[i]
+        for k in range(i):
+            acc -= chol[i, k] * out[k]
+        out[i] = acc / chol[i, i]
+    for i in range(n_act - 1, -1, -1):
+        acc = out[i]
+        for k in range(i + 1, n_act):
+            acc -= chol[k, i] * out[k]
+        out[i] = acc / chol[i, i]
+
+
+@njit(cache=True)
+def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x_out):
+    """Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983), for the
+    constraints ``n_j' v >= b_j`` with ``n = [A; -A]`` (scaled) and ``b = [l; -u]`` (scaled).
+
+    Starts at the unconstrained minimiser ``-P^-1 q``, adds the most violated constraint and
+    drops those whose multiplier would turn negative, so that every iterate is dual feasible;
+    it ends at the exact minimiser (to rounding), one iteration per change of the active set.
+    The steps use the precomputed ``P^-1 N'`` and Gram matrix ``N P^-1 N'`` with a Cholesky
+    factor of its active block, extended in place when a constraint is added (refactored
+    when one is dropped). Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the
+    solution in ``x_out``.
+    """
+    m2 = gram.shape[0]
+    m = m2 // 2
+    nv = p_inv.shape[0]
+    b = np.empty(m2)
+    for j in range(m2):
+        b[j] = (lower[j] if j < m else -upper[j - m]) * scale[j]
+    x = -(p_inv @ q)
+    active = np.empty(nv + 1, np.int64)
+    mult = np.empty(nv + 1)
+    chol = np.zeros((nv + 1, nv + 1))
+    rhs = np.empty(nv + 1)
+    r = np.empty(nv + 1)
+    n_act = 0
+    tol = 1e-12
+    it = 0
+    while True:
+        s = normals @ x - b
+        p = -1
+        worst = -tol
+        for j in range(m2):
+            if s[j] < worst:
+                worst = s[j]
+                p = j
+        if p < 0:
+            break
+        sp_ = s[p]
+        mult[n_act] = 0.0
+        while True:
+            it += 1
+            if it > max_iter:
+                x_out[:] = x
+                return 2
+            # dual direction r = M^-1 N_A' P^-1 n_p; z = P^-1 (n_p - N_A r), z' n_p = zn
+            for i in range(n_act):
+                rhs[i] = gram[active[i], p]
+            _chol_solve(chol, n_act, rhs, r)
+            zn = gram[p, p]
+            for i in range(n_act):
+                zn -= rhs[i] * r[i]
+            t1 = np.inf
+            drop = -1
+            for i in range(n_act):
+                if r[i] > 1e-14 and mult[i] / r[i] < t1:
+                    t1 = mult[i] / r[i]
+                    drop = i
+            t2 = -sp_ / zn if zn > 1e-10 else np.inf     # gram's diagonal is 1
+            t = min(t1, t2)
+            if t == np.inf:
+                x_out[:] = x
+                return 1
+            for i in range(n_act):
+                mult[i] -= t * r[i]
+            mult[n_act] += t
+            if t2 < np.inf:
+                for k in range(nv):
+                    acc = hn[k, p]
+                    for i in range(n_act):
+                        acc -= hn[k, active[i]] * r[i]
+                    x[k] += t * acc
+                sp_ += t * zn
+            if t == t2:                       # full step: p joins the active set
+                if _chol_append(chol, gram, active, n_act, p) <= 0:
+                    x_out[:] = x
+                    return 1
+                active[n_act] = p
+                n_act += 1
+                break
+            # partial step: the constraint `drop` leaves the active set; refactor
+            for i in range(drop, n_act - 1):
+                active[i] = active[i + 1]
+                mult[i] = mult[i + 1]
+            mult[n_act - 1] = mult[n_act]
+            n_act -= 1
+            for i in range(n_act):
+                _chol_append(chol, gram, active, i, active[i])
+    x_out[:] = x
+    return 0

@@ -1,0 +1,132 @@
+"""``tlw design``: design controllers, run them on the nonlinear plant, sweep the load, write
+the controllers (JSON), the metrics (JSON, CSV) and the plots."""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from tlw.design.base import DesignError
+from tlw.design.catalogue import CONTROLLER_NAMES
+from tlw.design.evaluate import evaluate_controller, paper_findings
+from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.design.runner import plot_closed_loop
+from tlw.plant.atomic import atomic_write_group, check_output_path
+from tlw.plant.params import load_params
+from tlw.plant.plots import figure_png
+
+__all__ = ["run_design"]
+
+
+def _plot_sweep(evaluations, key: str, label: str) -> Figure:
+    fig = Figure(figsize=(7.0, 4.0), layout="constrained")
+    ax = fig.subplots()
+    for name, ev in evaluations.items():
+        ax.plot(ev.mass_sweep["mass_factor"], ev.mass_sweep[key], "o-", label=name)
+    ax.set_xlabel("inflated mass / nominal [-]")
+    ax.set_ylabel(label)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small", ncol=2)
+    return fig
+
+
+def _csv(frame: pd.DataFrame) -> str:
+    buf = io.StringIO()
+    frame.to_csv(buf, index=False, float_format="%.8g")
+    return buf.getvalue()
+
+
+def _clean(obj):
+    """JSON-able: numpy scalars and arrays to Python, NaN/inf to None."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def run_design(controller: str, *, model: str | None, params_file: str | None,
+               sample_time_s: float | None, out: Path, force: bool) -> dict:
+    names = list(CONTROLLER_NAMES) if controller == "all" else [controller]
+    unknown = [n for n in names if n not in CONTROLLER_NAMES]
+    if unknown:
+        raise DesignError(f"--controller: expected one of {[*CONTROLLER_NAMES, 'all']}, got {controller!r}")
+    if sample_time_s is not None and not (np.isfinite(sample_time_s) and sample_time_s > 0):
+        raise DesignError(f"--sample-time: expected a positive time [s], got {sample_time_s}")
+    params = load_params(params_file)
+    dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
+          else design_model_from_plant(params, sample_time_s=sample_time_s))
+    targets = [out / f"{n}.json" for n in names] + [out / "design.json", out / "metrics.csv",
+                                                   out / "step_responses.png", out / "load_mass.png"]
+    out.mkdir(parents=True, exist_ok=True)
+    for t in targets:
+        check_output_path(t, force=force)
+    t0 = time.perf_counter()
+    evaluations, warnings = {}, []
+    for name in names:
+        try:
+            evaluations[name] = evaluate_controller(name, dm)
+        except DesignError as exc:
+            if controller != "all":
+                raise
+            warnings.append(str(exc))          # one design failing does not stop the others
+    elapsed = time.perf_counter() - t0
+    rows = []
+    for name, ev in evaluations.items():
+        rows.append({"controller": name, "case": "nominal", "mass_factor": 1.0, **ev.nominal_metrics})
+        for _, r in ev.mass_sweep.iterrows():
+            rows.append({"controller": name, "case": "load_mass", **{k: r[k] for k in r.index if not k.endswith("_change_percent")}})
+        for _, r in ev.force_sweep.iterrows():
+            rows.append({"controller": name, "case": "external_force", **{k: r[k] for k in r.index if not k.endswith("_change_percent")}})
+        warnings += list(ev.warnings)
+    findings = paper_findings(evaluations) if controller == "all" else []
+    summary = {"design_model": dm.source, "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
+               "controllers": {n: {"description": ev.description, "nominal": ev.nominal_metrics,
+                                   "margins": ev.margins,
+                                   "mass_sweep": ev.mass_sweep.to_dict(orient="list"),
+                                   "force_sweep": ev.force_sweep.to_dict(orient="list"),
+                                   "timings_s": ev.timings_s}
+                               for n, ev in evaluations.items()},
+               "paper_findings": findings, "warnings": warnings}
+    summary = _clean(summary)
+    files = {}
+    for name in evaluations:
+        files[out / f"{name}.json"] = json.dumps({"format": "tlw-controller", "version": 1,
+                                                  **summary["controllers"][name], "name": name}, indent=1) + "\n"
+    files[out / "design.json"] = json.dumps(summary, indent=1) + "\n"
+    files[out / "metrics.csv"] = _csv(pd.DataFrame(rows))
+    if evaluations:
+        results = [ev.nominal for ev in evaluations.values()]
+        files[out / "step_responses.png"] = figure_png(plot_closed_loop(results, list(evaluations)))
+        files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations, "iae", "IAE [m s]"))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_group(files, force=force)
+    lines = [f"designed from {dm.source}; sample time {dm.sample_time_s:g} s; {elapsed:.1f} s"]
+    for name, ev in evaluations.items():
+        m = ev.nominal_metrics
+        spread = ev.mass_sweep["iae"]
+        lines.append(f"  {name:9s} offset {1e6 * m['abs_offset']:8.1f} um  overshoot {m['overshoot_pct']:6.2f} %  "
+                     f"settling {m['settling_time_s'] if m['settling_time_s'] is not None else float('nan'):6.3f} s  "
+                     f"IAE {m['iae']:.3e}  (mass sweep IAE {spread.min():.3e}..{spread.max():.3e})")
+    for f in findings:
+        lines.append(f"  finding {f['claim']}: {'holds' if f['holds'] else 'does not hold'}")
+    for w in warnings:
+        lines.append(f"  warning: {w}")
+    lines.append(f"written to {out}")
+    summary["text"] = "\n".join(lines)
+    summary["files"] = [str(p) for p in files]
+    return summary
