@@ -24,6 +24,14 @@ on the full model is exact up to its tiny residue (0.1 % of a step, decaying at 
   Computer-Controlled Systems, 3rd ed. 1997, sec. 2.6 sampling zeros and ch. 5 dead-beat
   design; Kuo, Digital Control Systems, 2nd ed. 1992, ripple-free dead-beat).
 
+Robustness is the price of finite settling: at the command-limited 23 ms the ripple-free loop
+(with integrator) stays stable only for a plant gain within 0.92 ... 1.08 of the model's
+(0.80 ... 1.21 at 50 ms, up to 1.46 at 80 ms). The nonlinear plant's flow gain differs by
+direction about the null (+25 % extending, half or less retracting) and its Coulomb friction
+is not in the model, so on the nonlinear plant the dead-beat loops do not settle; on the
+linear model they do, exactly. The dead-zone compensation multiplies commands below its
+10 mV threshold by 31: use ``dead_zone=False`` on a plant without a dead zone.
+
 The Diophantine equation is solved through its Sylvester matrix (:func:`solve_diophantine`).
 Anti-windup: the past commands in the difference equation (and the observer's input) are the
 saturated ones, the Astrom-Wittenmark anti-windup form with the dead-beat observer polynomial.
@@ -115,7 +123,8 @@ def plant_polynomials(design_model: DesignModel, *, cancel_tol: float = 1e-2) ->
     if big == 0:
         raise DesignError(f"{design_model.source}: the model has no gain from the command to the stroke")
     if abs(b[0]) > 1e-10 * big:
-        raise DesignError(f"{design_model.source}: expected a strictly proper model (a sampled plant), got D = {D}")
+        raise DesignError(f"{design_model.source}: expected a strictly proper model (a sampled "
+                          f"plant), got D = {D}")
     first = int(np.argmax(np.abs(b) > 1e-10 * big))
     b = b[first:]
     poles, zeros = np.roots(a), np.roots(b) if b.size > 1 else np.array([])
@@ -177,7 +186,8 @@ def _split(poly: PlantPolynomials, variant: str) -> tuple[np.ndarray, np.ndarray
     return b_plus, b_minus
 
 
-def polynomial_design(poly: PlantPolynomials, variant: str = "ripple_free", *, integral: bool = True) -> RSTDesign:
+def polynomial_design(poly: PlantPolynomials, variant: str = "ripple_free", *,
+                      integral: bool = True) -> RSTDesign:
     """The ripple-free or minimal-prototype dead-beat controller (see the module docstring)."""
     if variant not in ("minimal", "ripple_free"):
         raise DesignError(f"variant: expected 'minimal' or 'ripple_free', got {variant!r}")
@@ -279,7 +289,7 @@ def choose_sample_time(design_model: DesignModel, step_m: float, variant: str = 
     for ts in cands:
         peak = check_command(design_model, variant, step_m, ts, cancel_tol=cancel_tol)
         if peak <= command_limit_V:
-            return ts
+            return float(round(ts, 12))
         best = min(best, peak)
     raise DesignError(f"dead-beat ({variant}) command {best:.4g} V beyond the {command_limit_V:g} V limit "
                       f"at every sample time up to {cands[-1]:g} s (step {step_m:g} m)")
@@ -296,7 +306,8 @@ class DeadBeat(Controller):
     sample_time_s : float, optional
         Dead-beat sample time [s], a multiple of ``base_sample_time_s``; default
         :func:`choose_sample_time` for a step of ``design_step_m`` within the command limit
-        less the dead-zone compensation.
+        less the dead-zone compensation. Kept as ``control_sample_time_s``; the Controller's
+        ``sample_time_s`` is the base sample time, the interval at which ``step`` is called.
     command_limit_V : float
     dead_zone : bool
         Add the inverse of the amplifier's dead zone (``design_model.dead_zone_V``).
@@ -318,7 +329,8 @@ class DeadBeat(Controller):
                  command_limit_V: float = 10.0, dead_zone: bool = True, observer: str = "deadbeat",
                  integral: bool = True, design_step_m: float = 0.01, base_sample_time_s: float | None = None,
                  operating_point: float | None = None, cancel_tol: float = 1e-2) -> None:
-        base = 1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None else float(base_sample_time_s)
+        base = (1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None
+                else float(base_sample_time_s))
         super().__init__(base, command_limit_V)
         if variant not in VARIANTS:
             raise DesignError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
@@ -329,7 +341,8 @@ class DeadBeat(Controller):
                               f"got {command_limit_V} V")
         if sample_time_s is None:
             cands = base * np.arange(1, 251)
-            sample_time_s = choose_sample_time(design_model, design_step_m, variant, command_limit_V=self._v_max,
+            sample_time_s = choose_sample_time(design_model, design_step_m, variant,
+                                               command_limit_V=self._v_max,
                                                candidates=cands, cancel_tol=cancel_tol)
         hold = int(round(sample_time_s / base))
         if hold < 1 or not math.isclose(hold * base, sample_time_s, rel_tol=1e-9):
@@ -394,7 +407,8 @@ class DeadBeat(Controller):
         return saturate(self.dead_zone(v_eff), self.command_limit_V)
 
     def describe(self) -> dict[str, Any]:
-        out = {**super().describe(), "variant": self.variant, "control_sample_time_s": self.control_sample_time_s,
+        out = {**super().describe(), "variant": self.variant,
+               "control_sample_time_s": self.control_sample_time_s,
                "base_sample_time_s": self.base_sample_time_s, "hold_samples": self.hold_samples,
                "integral": self.integral, "dead_zone_V": self.dead_zone.width_V,
                "plant_a": self.polynomials.a.tolist(), "plant_b": self.polynomials.b.tolist(),
@@ -404,7 +418,8 @@ class DeadBeat(Controller):
                "operating_point_m": self._op}
         d = self.design
         if self.variant == "state":
-            out.update(observer=self.observer, K0=d.K0.tolist(), K=d.K.tolist(), k_i=d.k_i, N_x=d.N_x.tolist(),
+            out.update(observer=self.observer, K0=d.K0.tolist(), K=d.K.tolist(), k_i=d.k_i,
+                       N_x=d.N_x.tolist(),
                        N_u=d.N_u, observer_gain=d.M.tolist(), settling_samples=self.polynomials.order)
         else:
             out.update(R=d.r.tolist(), S=d.s.tolist(), t0=d.t0, B_plus=d.b_plus.tolist(),

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -43,9 +43,9 @@ from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignEr
 from tlw.design.plant_model import DesignModel
 from tlw.identify.kalman import DEFAULT_PROCESS_NOISE, PlantStateEstimator
 
-__all__ = ["FeedbackGains", "balance_system", "ackermann_gain", "place_gains", "lqr_gains",
-           "default_poles", "near_cancelled", "bryson_weights", "BRYSON", "augment", "tracking_gains", "LinearObserver", "kalman_gain",
-           "KalmanObserver", "StateFeedback"]
+__all__ = ["BRYSON", "FeedbackGains", "balance_system", "ackermann_gain", "near_cancelled",
+           "default_poles", "place_gains", "bryson_weights", "lqr_gains", "augment", "tracking_gains",
+           "LinearObserver", "kalman_gain", "KalmanObserver", "StateFeedback"]
 
 _N_PHYSICAL = {"none": 4, "first": 5, "second": 6}
 #: Bryson's rule (Bryson & Ho, Applied Optimal Control, 1975, sec. 5.4): the largest acceptable
@@ -168,7 +168,8 @@ def tracking_gains(A, B, C) -> tuple[np.ndarray, float]:
 def _design_arrays(design_model: DesignModel):
     A, B, C = _arrays(design_model.sys_d)
     if B.shape[1] != 1 or C.shape[0] != 1:
-        raise DesignError(f"design model: expected one input and one output, got {B.shape[1]} and {C.shape[0]}")
+        raise DesignError(f"design model: expected one input and one output, got {B.shape[1]} "
+                          f"and {C.shape[0]}")
     aa, ba = augment(A, B, C, design_model.sample_time_s)
     return A, B, C, aa, ba, balance_system(aa, ba, np.hstack([C, [[0.0]]]))
 
@@ -259,7 +260,8 @@ def lqr_gains(design_model: DesignModel, Q=None, R=None) -> FeedbackGains:
     r = np.atleast_2d(r0 if R is None else np.array(R, float))
     n1 = aa.shape[0]
     if q.shape != (n1, n1) or not np.allclose(q, q.T) or np.linalg.eigvalsh(q).min() < -1e-12 * abs(q).max():
-        raise DesignError(f"Q: expected a symmetric positive semidefinite ({n1}, {n1}) matrix, got shape {q.shape}")
+        raise DesignError(f"Q: expected a symmetric positive semidefinite ({n1}, {n1}) matrix, "
+                          f"got shape {q.shape}")
     if r.shape != (1, 1) or not r[0, 0] > 0:
         raise DesignError(f"R: expected a positive weight on the command, got {r.tolist()}")
     a_s, b_s, q_s = aa * t / t[:, None], ba / t[:, None], q * np.outer(t, t)
@@ -309,7 +311,8 @@ def kalman_gain(A, C, Qw, Rv) -> tuple[np.ndarray, np.ndarray]:
     try:
         p_s = scipy.linalg.solve_discrete_are(a_s.T, c_s.T, q_s, np.atleast_2d(Rv))
     except (ValueError, np.linalg.LinAlgError) as exc:
-        raise DesignError(f"Kalman filter: the Riccati equation has no stabilising solution ({exc})") from None
+        raise DesignError(f"Kalman filter: the Riccati equation has no stabilising solution "
+                          f"({exc})") from None
     m_s = p_s @ c_s.T @ np.linalg.inv(c_s @ p_s @ c_s.T + np.atleast_2d(Rv))
     return m_s * t[:, None], p_s * np.outer(t, t)
 
@@ -338,7 +341,8 @@ class KalmanObserver(LinearObserver):
     (Widrow & Kollar, Quantization Noise, 2008, ch. 4).
     """
 
-    def __init__(self, design_model: DesignModel, *, measured=("stroke_m",), input_noise_V: float = 0.1) -> None:
+    def __init__(self, design_model: DesignModel, *, measured=("stroke_m",),
+                 input_noise_V: float = 0.1) -> None:
         self.measured = tuple(measured)
         A, B, _ = _arrays(design_model.sys_d)
         C, self.channels = _measurement_rows(design_model, self.measured)
@@ -350,9 +354,9 @@ class KalmanObserver(LinearObserver):
             qw[:4, :4] += np.diag(np.square(sd)) * ts / 1e-3
         qw = qw + 1e-12 * np.diag(np.diag(qw)) + 1e-30 * np.eye(A.shape[0])
         st = design_model.params.stand
+        p_sigma = math.hypot(st.pressure_noise_Pa, (st.pressure_quantum_Pa or 0.0) / math.sqrt(12))
         sig = {"stroke_m": math.hypot(st.position_noise_m, st.position_quantum_m / math.sqrt(12)),
-               "pressure_1_Pa": math.hypot(st.pressure_noise_Pa, (st.pressure_quantum_Pa or 0.0) / math.sqrt(12))}
-        sig["pressure_2_Pa"] = sig["pressure_1_Pa"]
+               "pressure_1_Pa": p_sigma, "pressure_2_Pa": p_sigma}
         rv = np.diag([sig[m] ** 2 for m in self.measured])
         M, self.P = kalman_gain(A, C, qw, rv)
         self.Qw, self.Rv = qw, rv
@@ -367,8 +371,11 @@ class StateFeedback(Controller):
     design_model : DesignModel
         Designed at ``design_model.sample_time_s`` [s], the controller's sample time.
     method : {"lqr", "place"}
-        Gains of the augmented feedback: :func:`lqr_gains` (``Q``, ``R``) or
-        :func:`place_gains` (``poles``, default :func:`default_poles`).
+        Gains of the augmented feedback: :func:`lqr_gains` (``Q`` (n+1, n+1), ``R``; default
+        :func:`bryson_weights`) or :func:`place_gains` (``poles``, n + 1 in the z-plane;
+        default :func:`default_poles`).
+    reference_bandwidth_rad_s : float
+        Bandwidth of the reference model's Bessel poles [rad/s] (``reference="model"``).
     reference : {"model", "direct"}
         ``"model"``: two degrees of freedom; a reference model (the plant under a Bessel state
         feedback at ``reference_bandwidth_rad_s``, its command clipped to the limit) gives the
@@ -386,6 +393,8 @@ class StateFeedback(Controller):
         Stroke [m] and pressures [Pa] of the linearisation point; default the first measurement.
     input_noise_V : float
         Kalman process noise on the command [V], 1 sigma per sample.
+    command_limit_V : float, optional
+        Saturation of the command [V]; default the valve's ``command_max_V``.
     """
 
     name = "statefb"
@@ -397,16 +406,18 @@ class StateFeedback(Controller):
                  input_noise_V: float = 0.1, command_limit_V: float | None = None) -> None:
         limit = design_model.command_limit_V if command_limit_V is None else command_limit_V
         super().__init__(design_model.sample_time_s, limit)
-        for key, value, allowed in (("method", method, ("lqr", "place")), ("reference", reference, ("model", "direct")),
+        for key, value, allowed in (("method", method, ("lqr", "place")),
+                                    ("reference", reference, ("model", "direct")),
                                     ("observer", observer, ("kalman", "ukf"))):
             if value not in allowed:
                 raise DesignError(f"{key}: expected one of {list(allowed)}, got {value!r}")
         if method == "lqr" and poles is not None:
             raise DesignError("poles: given with method='lqr'; expected method='place'")
         if observer == "ukf" and not _is_physical(design_model):
-            raise DesignError(f"observer='ukf': needs a model with the plant's states; {design_model.source} has others")
-        self.design_model, self.method, self.reference, self.observer = design_model, method, reference, observer
-        self.measured = tuple(measured)
+            raise DesignError(f"observer='ukf': needs a model with the plant's states; "
+                              f"{design_model.source} has others")
+        self.design_model, self.method, self.reference = design_model, method, reference
+        self.observer, self.measured = observer, tuple(measured)
         if method == "place":
             self.gains = place_gains(design_model, default_poles(design_model) if poles is None else poles)
         else:
@@ -422,7 +433,8 @@ class StateFeedback(Controller):
         self.anti_windup = bool(anti_windup)
         self._v_max = self.command_limit_V - self.dead_zone.width_V
         if self._v_max <= 0:
-            raise DesignError(f"command_limit_V: expected above the dead zone {self.dead_zone.width_V} V, got {limit} V")
+            raise DesignError(f"command_limit_V: expected above the dead zone "
+                              f"{self.dead_zone.width_V} V, got {limit} V")
         self._op_given = None if operating_point is None else np.asarray(operating_point, float).reshape(3)
         self._reset()
 
