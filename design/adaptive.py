@@ -1,8 +1,8 @@
 """Adaptive positioning controllers: an indirect self-tuning RST regulator and a gain schedule.
 
 **Self-tuner** (:class:`SelfTuningController`): the indirect pole-placement self-tuner with
-integral action of Astrom & Wittenmark, *Adaptive Control*, 2nd ed., 1995, ch. 3 (Alg. 3.3,
-integrator as in sec. 3.6). At every control instant it
+integral action of Astrom & Wittenmark, *Adaptive Control*, 2nd ed., 1995, ch. 3 (the RST
+pole-placement design and its self-tuning version). At every control instant it
 
 1. updates the ARX estimate ``A(q^-1) dy(t) = q^-nk B(q^-1) du(t)`` (``d = 1 - q^-1``: the
    increments remove the unknown offsets, the stroke and the command that holds the piston
@@ -14,7 +14,7 @@ integrator as in sec. 3.6). At every control instant it
 
 ``A_m``: a double pole at ``-bandwidth_rad_per_s``. ``A_o``: each lightly damped pole pair of
 the current estimate, damping raised to ``resonance_damping`` at its own natural frequency
-(moving a resonance far costs gain and robustness, A&W 1995 sec. 3.4), the rest at
+(moving a resonance far costs gain and robustness), the rest at
 ``-observer_rad_per_s``. Orders na = nb = 3 by default (not 2): the integrator and the
 resonance pair; an ARX(2, 2) fit of the plant loses the integrator.
 
@@ -29,26 +29,21 @@ than ``motion_threshold_m_per_s`` (default 5 x the friction's regularisation spe
 regression window: at rest and at reversals the Coulomb friction and the soft oil column
 (stick-slip) are not the linear model, and their data biased the estimate (B fell fivefold in
 trials without this); (iii) a dead zone: no update while the a-priori error is below
-``update_dead_zone_m`` (default 3 sigma of quantum and noise through ``(1 - q^-1) A``; A&W
-1995 sec. 6.9), which also stops forgetting, so wind-up; (iv) bounded trace (``max_trace`` of
-:class:`~tlw.identify.recursive.RecursiveLeastSquares`, A&W 1995 sec. 11.2); (v) a fallback:
-the RST of the initial model is used until ``min_updates`` updates, and an estimate with
-``B(1) <= 0``, a pole outside ``|z| <= 1.05`` or an ill-conditioned Diophantine equation is
-not used. The RLS is :class:`~tlw.identify.recursive.RecursiveLeastSquares`, the engine of
-``RecursiveARX``, because (ii)-(iii) need the regressor to shift without an update.
+``update_dead_zone_m`` (default 3 sigma of quantum and noise through ``(1 - q^-1) A``; the dead
+zone of robust adaptive control, A&W 1995 ch. 6), which also stops forgetting, so wind-up; (iv)
+bounded trace (``max_trace`` of :class:`~tlw.identify.recursive.RecursiveLeastSquares`, A&W 1995
+sec. 11.2); (v) a fallback: the RST of the initial model is used until ``min_updates`` updates, and
+an estimate with ``B(1) <= 0``, a pole outside ``|z| <= 1.05`` or an ill-conditioned Diophantine
+equation is not used. The RLS is :class:`~tlw.identify.recursive.RecursiveLeastSquares`, the engine
+of ``RecursiveARX``, because (ii)-(iii) need the regressor to shift without an update.
 
-**Gain schedule** (:class:`GainScheduledController`): a PI tuned by one rule (:func:`tune_pi`,
-the rule of :func:`tlw.design.pid.tune_pid`: the highest crossover with phase margin 60 deg and
-gain margin >= 6 dB) at each payload of a grid, gains interpolated linearly in the payload. It
-is scheduled on the known payload (``set_payload``, or a callable returning it each sample);
-fed by an estimator (a callable around ``tlw.identify.kalman.PlantStateEstimator(params,
-estimate=("payload_kg",))``) it becomes an adaptive controller with that estimator's lag and
-bias. A one-point grid is a fixed PI.
-
-Both add the inverse of the amplifier's dead zone with a 1 mV inner ramp (not the default
-10 mV): the command that holds the piston against the leakage creep is about -4 mV after the
-compensation, which on a 10 mV ramp lies on its edge, where the compensated gain is 31 times
-the model's.
+**Gain schedule** (:class:`GainScheduledController`): a PI tuned by one rule (:func:`tune_pi`, the
+targets of the workbench's ``tune_pid``: the highest crossover with phase margin 60 deg and gain
+margin >= 6 dB; the two agree within 3 %) at each payload of a grid, gains interpolated linearly in
+the payload. It is scheduled on the known payload (``set_payload``, or a callable returning it each
+sample); fed by an estimator (a callable around ``tlw.identify.kalman.PlantStateEstimator(params,
+estimate=("payload_kg",))``) it becomes an adaptive controller with that estimator's lag and bias.
+A one-point grid is a fixed PI.
 """
 
 from __future__ import annotations
@@ -69,7 +64,6 @@ __all__ = ["solve_rst", "arx_from_model", "SelfTuningController", "PIGains", "tu
            "GainScheduledController"]
 
 _Y_SCALE_M = 1e-3   # the estimator works in mm: a and b (mm/V) are then both of order 0.1-3
-_DZ_THRESHOLD_V = 1e-3
 
 
 def _poly_from_roots(roots) -> np.ndarray:
@@ -187,7 +181,7 @@ class SelfTuningController(Controller):
     bandwidth_rad_per_s : float
         Double closed-loop pole of ``A_m`` [rad/s]. Default 8: modulus margin Ms = 1.95 on the
         nominal linear plant; the same fixed RST is unstable on the linear plant of twice the
-        inflated mass (Ms 13 at 1.5x), which is what adaptation is for.
+        inflated mass, where the self-tuner keeps the loop stable (tests).
     observer_rad_per_s : float, optional
         Real poles of ``A_o`` [rad/s]; default 3 x bandwidth.
     resonance_damping : float
@@ -266,7 +260,7 @@ class SelfTuningController(Controller):
         self.rls = RecursiveLeastSquares(self.na + self.nb, forgetting=forgetting,
                                          initial_covariance=initial_covariance,
                                          theta0=self.theta_initial, max_trace=max_trace)
-        self._dzc = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0, _DZ_THRESHOLD_V)
+        self._dzc = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0)
         self._u_limit = self.command_limit_V - self._dzc.width_V
         self.fallback_rst = self._design(self.theta_initial)
         self._reset()
@@ -483,8 +477,9 @@ class GainScheduledController(Controller):
 
     name = "gain-scheduled PI"
 
-    def __init__(self, params_nominal: PlantParams, *, masses_kg: Sequence[float] = (0.0, 100.0, 200.0, 300.0, 400.0),
-                 base: str = "pi", phase_margin_deg: float = 60.0, gain_margin_dB: float = 6.0,
+    def __init__(self, params_nominal: PlantParams, *,
+                 masses_kg: Sequence[float] = (0.0, 100.0, 200.0, 300.0, 400.0), base: str = "pi",
+                 phase_margin_deg: float = 60.0, gain_margin_dB: float = 6.0,
                  scheduling_variable: str = "payload_kg", payload_kg: float | None = None,
                  schedule: Callable[[np.ndarray, float], float] | None = None,
                  sample_time_s: float | None = None, stroke_m: float | None = None,
@@ -507,7 +502,7 @@ class GainScheduledController(Controller):
         self._ki = np.array([g.ki_V_per_m_s for g in self.gains])
         self.schedule = schedule
         self._payload0 = params_nominal.load.payload_kg if payload_kg is None else float(payload_kg)
-        self._dzc = DeadZoneCompensation(params_nominal.valve.dead_zone_V if dead_zone else 0.0, _DZ_THRESHOLD_V)
+        self._dzc = DeadZoneCompensation(params_nominal.valve.dead_zone_V if dead_zone else 0.0)
         self._u_limit = self.command_limit_V - self._dzc.width_V
         self._reset()
 
@@ -533,8 +528,8 @@ class GainScheduledController(Controller):
         kp, ki = self.gains_at(self.payload_kg)
         e = reference_m - float(measurement[0])
         u = kp * e + self._integral_V
-        # Conditional integration: the integral (stored in volts, so a gain change is bumpless)
-        # stops while the command is saturated in the error's direction.
+        # Conditional integration: the integral (stored in volts, so that it does not jump when
+        # ki changes) stops while the command is saturated in the error's direction.
         if abs(u) < self._u_limit or u * e < 0:
             self._integral_V += ki * self.sample_time_s * e
         self._last = self._dzc(saturate(u, self._u_limit))
