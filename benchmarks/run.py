@@ -101,7 +101,25 @@ def bench_identification(params) -> None:
     _emit(bench_greybox())
 
 
-BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch, "identify": bench_identification}
+def bench_design(params) -> None:
+    """MPC per-step time beside cvxpy and python-control; tlw design --controller all."""
+    import subprocess
+    import tempfile
+
+    from bench_mpc import bench_mpc
+    _emit(bench_mpc())
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "tlw.cli", "design", "--controller", "all", "--out", out],
+                       check=True, capture_output=True)
+        elapsed = time.perf_counter() - t0
+    _emit({"benchmark": "design_all_controllers", "unit": "s", "figure": elapsed,
+           "peer": None, "peer_figure": None, "ratio_peer_over_ours": None,
+           "target": "<= 30 s: design, nominal step and 11-point load-mass sweep for every controller"})
+
+
+BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch, "identify": bench_identification,
+              "design": bench_design}
 
 
 def main(argv=None) -> int:

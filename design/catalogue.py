@@ -53,9 +53,11 @@ def _adaptive(dm: DesignModel) -> Controller:
 
 
 def _fuzzy(dm: DesignModel) -> Controller:
+    # The PD slope at the origin (3 V/m, 0.05 V s/m) and a 0.15 V output scale beyond the
+    # dead zone: the settings that reach the target without a limit cycle (design/fuzzy.py).
     from .fuzzy import FuzzyPD
-    return FuzzyPD(error_scale_m=STEP_M, rate_scale_m_per_s=0.05, output_scale_V=dm.command_limit_V,
-                   sample_time_s=dm.sample_time_s)
+    return FuzzyPD.from_pd_gains(3.0, 0.05, output_scale_V=0.15, sample_time_s=dm.sample_time_s,
+                                 dead_zone_V=dm.dead_zone_V, dead_zone_threshold_V=1e-3)
 
 
 #: Size of the reference step the designs are sized for and evaluated with [m].

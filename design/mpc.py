@@ -16,24 +16,34 @@ Each sample the controller
    (u - u_s)^2`` with a terminal cost (the Riccati cost-to-go by default, so that without
    active constraints the MPC is the LQ regulator); hard input and input-rate limits; soft
    stroke limits (one slack [m] over the horizon, penalised ``slack_weights = (L1, L2)``:
-   the L1 weight makes the penalty exact, Kerrigan & Maciejowski, CDC 2000);
+   the L1 weight makes the penalty exact, Kerrigan & Maciejowski, CDC 2000), checked over
+   the horizon and a 200-sample look-ahead on the LQ law's prediction -- 20 samples at
+   1 kHz are shorter than the axis needs to brake from full speed;
 4. adds the inverse of the amplifier's dead zone to the command (``dead_zone=True``); the
    QP's input limit is then ``command_limit_V - dead_zone_V``, so that the compensated
    command stays within the limit.
 
-Two solver paths give the same inputs (tested to 1e-5 V):
+Three solver paths give the same inputs (tested to 1e-5 V). The condensed QP (``horizon``
+inputs and one slack; ``horizon`` input rows, ``horizon`` rate rows, ``2 horizon`` stroke rows
+and the slack's sign: 21 variables and 81 rows at horizon 20) is built once
+(:mod:`tlw.design.mpc_qp`); each sample only its linear term and bounds change. On the two
+direct paths the unconstrained minimiser ``U~ = -H^-1 F z~0`` (a precomputed gain) is
+checked against every row first: when it meets them with zero slack it *is* the QP's
+solution (the QP is strictly convex), and no solver is called (status ``"unconstrained"``).
 
-- ``"osqp-direct"`` (the online path): the condensed QP (``horizon`` inputs, one slack, about
-  ``4 horizon`` rows) is built once (:mod:`tlw.design.mpc_qp`) and handed to OSQP once
-  (Stellato et al., Math. Prog. Comp. 12, 2020); each sample only ``q, l, u`` are updated.
-  Before calling OSQP the unconstrained minimiser ``U~ = -H^-1 F z~0`` (precomputed gain) is
-  checked against every constraint: when it satisfies them with zero slack it *is* the QP's
-  solution (a strictly convex QP whose constraints are all inactive at the unconstrained
-  optimum), and OSQP is not called (status ``"unconstrained"``). OSQP runs with tight
-  tolerances and solution polishing, warm-started from the previous sample.
+- ``"active-set"`` (default, the online path): Goldfarb & Idnani's dual active-set method
+  (Math. Programming 27, 1983), compiled with numba, on the dense QP with its inverse
+  Hessian and constraint Gram matrix precomputed: exact (to rounding, no tolerances), a few
+  microseconds per change of the active set. Chosen because OSQP needs hundreds to
+  thousands of ADMM iterations when the input and rate limits are active together
+  (0.1-2 ms a solve here), far over the 0.2 ms median / 1 ms p99 budget at 1 kHz.
+- ``"osqp-direct"``: the same QP handed to OSQP once (Stellato et al., Math. Prog. Comp. 12,
+  2020; ``setup`` with the sparse ``P, A``), then ``update(q, l, u)`` and ``solve`` each
+  sample, warm-started, with tolerances 1e-7 and solution polishing.
 - ``"cvxpy"``: the sparse formulation (states as variables) built once with cvxpy Parameters
   (estimate, disturbance, reference, previous input, integral, stroke bounds) and re-solved
-  each sample (DPP: no re-canonicalisation; warm start).
+  each sample (DPP: canonicalised once; warm start): an independent statement of the same
+  problem, and the reference the condensed paths are tested against.
 
 A failed solve (an exception, infeasibility, the iteration limit) applies the next input of
 the last good plan, or -- once that plan is used up -- the unconstrained LQ input clipped to
@@ -52,8 +62,9 @@ import osqp
 import scipy.sparse as sp
 
 from tlw.design.base import Controller, DeadZoneCompensation, DesignError
-from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matrix, cvxpy_problem, dense_qp,
-                               kalman_gain, prediction_model, solve_dual_active_set, target_map)
+from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matrix,
+                               cvxpy_problem, dense_qp, kalman_gain, prediction_model,
+                               solve_dual_active_set, target_map)
 from tlw.design.plant_model import DesignModel
 
 __all__ = ["MPC", "KalmanSettings", "SOLVERS", "ACTIVE_SET_SETTINGS", "OSQP_SETTINGS",
@@ -64,10 +75,11 @@ SOLVERS = ("active-set", "osqp-direct", "cvxpy")
 OSQP_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polishing": True,
                  "polish_refine_iter": 5, "verbose": False, "check_termination": 5}
 #: Settings of the cvxpy path: solver and its options.
-CVXPY_SETTINGS = {"solver": "OSQP", "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000,
-                  "polishing": True}
+CVXPY_SETTINGS = {"solver": "CLARABEL", "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+                  "tol_feas": 1e-10}
 #: Settings of the dense dual active-set path.
 ACTIVE_SET_SETTINGS = {"max_iter": 200}
+_LOOKAHEAD_STRIDE = 5    # stroke rows of the look-ahead: every 5th sample
 _OSQP_STATUS = {1: "solved", 2: "solved_inaccurate"}
 _ACTIVE_SET_STATUS = {0: "solved", 1: "primal infeasible", 2: "maximum iterations reached"}
 _CVXPY_STATUS = {"optimal": "solved", "optimal_inaccurate": "solved_inaccurate"}
@@ -137,6 +149,9 @@ class MPC(Controller):
         its rows, ``(-inf, inf)`` all of them.
     slack_weights : (float, float)
         L1 [1/m] and quadratic [1/m^2] penalty of the stroke slack.
+    stroke_lookahead_samples : int
+        The soft stroke limits are also checked every 5th sample up to this many samples after
+        the horizon, on the LQ law's prediction (dual mode; 0: within the horizon only).
     terminal_cost : {"dare", "output"}
         Riccati cost-to-go, or the stage weight at ``k = N``.
     offset_free : {"disturbance", "integral"}
@@ -146,14 +161,29 @@ class MPC(Controller):
         The observer's noise model; None: the defaults.
     dead_zone : bool
         Add the inverse of the amplifier's dead zone to the command.
-    solver : {"osqp-direct", "cvxpy"}
+    solver : {"active-set", "osqp-direct", "cvxpy"}
+        See the module docstring.
     warm_start : bool
+        Warm-start OSQP (direct, or under cvxpy) from the previous sample.
     operating_stroke_m : float or None
         The stroke of the linearisation [m]; None: the first measurement.
     solver_settings : dict or None
-        Overrides of :data:`OSQP_SETTINGS` or :data:`CVXPY_SETTINGS`.
+        Overrides of :data:`ACTIVE_SET_SETTINGS`, :data:`OSQP_SETTINGS` or
+        :data:`CVXPY_SETTINGS` (a cvxpy ``"solver"`` other than Clarabel starts from none).
     unconstrained_shortcut : bool
-        On the direct path, skip OSQP when the unconstrained minimiser is feasible.
+        On the condensed paths, skip the solver when the unconstrained minimiser is feasible.
+
+    Attributes
+    ----------
+    fallbacks_ : int
+        Samples whose QP failed (see the module docstring).
+    status_log_ : list of str
+        Each sample's status: ``"unconstrained"``, ``"solved"``, ``"solved_inaccurate"``, or
+        ``"fallback (<solver status>): shifted plan | clipped LQ"``.
+    estimate_ : dict
+        The last sample's QP input [V] (before the dead-zone compensation), state estimate
+        and target (the design model's coordinates), disturbance, clipped reference [m].
+    model_, qp_ : the prediction model and the condensed QP (:mod:`tlw.design.mpc_qp`).
     """
 
     name = "mpc"
@@ -163,7 +193,8 @@ class MPC(Controller):
                  command_limit_V: float | None = None,
                  rate_limit_V_per_sample: float | None = None,
                  stroke_limits_m: tuple[float, float] | None = None,
-                 slack_weights: tuple[float, float] = (1e6, 1e9), terminal_cost: str = "dare",
+                 slack_weights: tuple[float, float] = (1e6, 1e9),
+                 stroke_lookahead_samples: int = 200, terminal_cost: str = "dare",
                  offset_free: str = "disturbance", Q_integral: float = 1e5,
                  observer: KalmanSettings | None = None, dead_zone: bool = True,
                  solver: str = "active-set", warm_start: bool = True,
@@ -189,13 +220,21 @@ class MPC(Controller):
             self.weights["Q_integral"] = _positive("Q_integral", Q_integral, zero_ok=False)
         if self.weights["R_rate"] + self.weights["R_input"] <= 0:
             raise DesignError("R_rate, R_input: expected at least one positive input weight, got 0, 0")
-        self.rate_limit_V = (None if rate_limit_V_per_sample is None
-                             else _positive("rate_limit_V_per_sample", rate_limit_V_per_sample, zero_ok=False))
+        self.rate_limit_V = (None if rate_limit_V_per_sample is None else _positive(
+            "rate_limit_V_per_sample", rate_limit_V_per_sample, zero_ok=False))
         g = design_model.params.geometry
         lo, hi = (g.stroke_min_m, g.stroke_max_m) if stroke_limits_m is None else stroke_limits_m
         if not (float(lo) < float(hi)):
-            raise DesignError(f"stroke_limits_m: expected (low, high) with low < high, got {stroke_limits_m}")
+            raise DesignError(f"stroke_limits_m: expected (low, high) with low < high, "
+                              f"got {stroke_limits_m}")
         self.stroke_limits_m = (float(lo), float(hi))
+        if isinstance(stroke_lookahead_samples, bool) or not isinstance(
+                stroke_lookahead_samples, (int, np.integer)) or stroke_lookahead_samples < 0:
+            raise DesignError(f"stroke_lookahead_samples: expected a non-negative integer, got "
+                              f"{stroke_lookahead_samples!r}")
+        self.stroke_lookahead_samples = int(stroke_lookahead_samples)
+        if len(slack_weights) != 2:
+            raise DesignError(f"slack_weights: expected (L1, L2), got {slack_weights!r}")
         self.slack_weights = (_positive("slack L1 weight", slack_weights[0]),
                               _positive("slack L2 weight", slack_weights[1], zero_ok=False))
         self.terminal_cost, self.offset_free, self.solver = terminal_cost, offset_free, solver
@@ -213,7 +252,7 @@ class MPC(Controller):
         base = {"active-set": ACTIVE_SET_SETTINGS, "osqp-direct": OSQP_SETTINGS,
                 "cvxpy": CVXPY_SETTINGS}[solver]
         given = dict(solver_settings or {})
-        if solver == "cvxpy" and given.get("solver", "OSQP") != "OSQP":
+        if solver == "cvxpy" and given.get("solver", "CLARABEL") != "CLARABEL":
             base = {}                      # another cvxpy solver: only the options given
         self.solver_settings = {**base, **given}
         self.design_source = design_model.source
@@ -244,18 +283,18 @@ class MPC(Controller):
                                      self.model_.cd, input_noise=self.observer.input_noise_V,
                                      disturbance_noise=self.observer.disturbance_noise,
                                      measurement_noise=meas, with_disturbance=not integral)
+            lo, hi = self.stroke_limits_m
+            self._stroke = bool(np.isfinite(lo) or np.isfinite(hi))
+            self.qp_ = condense(self.model_, self.horizon, stride=_LOOKAHEAD_STRIDE,
+                                tail=self.stroke_lookahead_samples if self._stroke else 0)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise DesignError(f"MPC design from {dm.source}: {exc}") from None
-        self.qp_ = condense(self.model_, self.horizon)
-        lo, hi = self.stroke_limits_m
-        self._stroke = bool(np.isfinite(lo) or np.isfinite(hi))
         self._rate = self.rate_limit_V is not None
         self._a_qp = constraint_matrix(self.qp_, rate=self._rate, stroke=self._stroke)
         n_h = self.horizon
         self._a_u = np.ascontiguousarray(self._a_qp[:, :n_h])     # rows on U~ (slack 0)
         self._f2 = 2.0 * self.qp_.f
         self._kfull = self.qp_.kfull
-        self._n_rate0 = n_h if self._rate else -1                 # the row of u~_0 - u~_prev
         self._n_out0 = n_h * (2 if self._rate else 1)             # first stroke row
         nv = n_h + int(self._stroke)
         p = np.zeros((nv, nv))
@@ -283,7 +322,7 @@ class MPC(Controller):
             self._cvx = cvxpy_problem(self.model_, n_h, self._m_r, self._m_d,
                                       input_limit_V=self.input_limit_V, rate_limit_V=self.rate_limit_V,
                                       stroke=self._stroke, slack_l1=self.slack_weights[0],
-                                      slack_l2=self.slack_weights[1])
+                                      slack_l2=self.slack_weights[1], tail_map=self.qp_.tail_map)
             if not self._cvx[0].is_dpp():
                 raise DesignError("cvxpy problem: expected a DPP problem (canonicalised once)")
 
@@ -306,16 +345,18 @@ class MPC(Controller):
         self._plan_age = 0
         self.fallbacks_ = 0
         self.status_log_: list[str] = []
-        self.estimate_: dict[str, float] = {}
+        self.estimate_: dict[str, Any] = {}
         if self.solver == "osqp-direct":
             self._setup_osqp()
 
     def _step(self, reference_m: float, measurement: np.ndarray) -> float:
         y = float(measurement[0])
+        if not (math.isfinite(y) and math.isfinite(reference_m)):
+            raise DesignError(f"step: expected a finite stroke and reference, got {y} and {reference_m}")
         if self._y_op is None:
             self._y_op = y
         ydev = y - self._y_op
-        mdl, n, n_h = self.model_, self.model_.a.shape[0], self.horizon
+        mdl, n = self.model_, self.model_.a.shape[0]
         # 1. observer correction
         innov = ydev - (mdl.c[0] @ self._x + mdl.cd * self._d)
         self._x = self._x + self._gain[:n] * innov
@@ -351,7 +392,7 @@ class MPC(Controller):
         if mdl.integral and abs(u) < self.input_limit_V * (1.0 - 1e-6):
             self._xi -= self.sample_time_s * (ydev - r)         # conditional integration
         self._u_prev = u
-        self.estimate_ = {"state": self._t * x_now, "disturbance": self._d,
+        self.estimate_ = {"input_V": u, "state": self._t * x_now, "disturbance": self._d,
                           "target_state": self._t * s[:n], "target_input_V": us,
                           "reference_m": r + self._y_op, "integral_m_s": self._xi}
         return self._dzc(u)
@@ -366,9 +407,9 @@ class MPC(Controller):
             u[n_h] = up + self.rate_limit_V
         if self._stroke:
             free = (r + self.qp_.phi_y @ z0) / STROKE_UNIT_M
-            k = self._n_out0
-            l[k:k + n_h] = lo / STROKE_UNIT_M - free
-            u[k + n_h:k + 2 * n_h] = hi / STROKE_UNIT_M - free
+            k, n_y = self._n_out0, len(free)
+            l[k:k + n_y] = lo / STROKE_UNIT_M - free
+            u[k + n_y:k + 2 * n_y] = hi / STROKE_UNIT_M - free
         return l, u
 
     def _shortcut(self, z0, l, u):
@@ -458,6 +499,7 @@ class MPC(Controller):
                 "input_V": [-self.input_limit_V, self.input_limit_V],
                 "rate_V_per_sample": self.rate_limit_V,
                 "stroke_m_soft": [lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None],
+                "stroke_lookahead_samples": self.stroke_lookahead_samples if self._stroke else 0,
                 "slack_weights_L1_L2": list(self.slack_weights)},
             "dead_zone_V": self.dead_zone_V,
             "solver": self.solver, "solver_settings": dict(self.solver_settings),

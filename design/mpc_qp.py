@@ -15,7 +15,10 @@ evaluates the affine maps each sample. Notation (deviations from the operating p
   at ``k = N``) or the solution of the discrete algebraic Riccati equation (then the
   unconstrained MPC is the infinite-horizon LQ regulator);
 - the condensed QP over the deviations ``U~ = U - u_s`` [V]: ``min U~' H U~ + g(z~0)' U~``, with
-  ``g = 2 F z~0`` and the output predictions ``y~ = Phi_y z~0 + Gamma_y U~`` for ``k = 1 .. N``.
+  ``g = 2 F z~0`` and the stroke predictions ``y~ = Phi_y z~0 + Gamma_y U~`` for ``k = 1 .. N``
+  and a look-ahead past the horizon (:func:`condense`);
+- a dense QP solver for it (:func:`solve_dual_active_set`) and the same problem stated
+  for cvxpy (:func:`cvxpy_problem`).
 
 The model's states are rescaled by a diagonal similarity transform (:func:`balance`): the
 linearised plant mixes metres and pascals (entries from 1e-8 to 1e5), which the Riccati
@@ -31,8 +34,8 @@ import scipy.linalg as sla
 from numba import njit
 
 __all__ = ["balance", "PredictionModel", "CondensedQP", "prediction_model", "condense",
-           "constraint_matrix", "STROKE_UNIT_M", "target_map", "kalman_gain", "dare_terminal", "cvxpy_problem", "DenseQP", "dense_qp",
-           "solve_dual_active_set"]
+           "constraint_matrix", "STROKE_UNIT_M", "target_map", "kalman_gain", "dare_terminal",
+           "cvxpy_problem", "DenseQP", "dense_qp", "solve_dual_active_set"]
 
 
 def balance(a: np.ndarray, b: np.ndarray, c: np.ndarray, n_samples: int = 1000
@@ -131,23 +134,32 @@ def dare_terminal(az, bz, qz, sz, rz) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class CondensedQP:
     """``J(U~) = U~' H U~ + 2 (F z~0)' U~ + const`` and the predicted stroke deviations
-    ``y~_k = Phi_y z~0 + Gamma_y U~`` (k = 1..N) [m]; ``k_lq`` (nz,) the first row of the
-    unconstrained minimiser ``U~* = -H^-1 F z~0`` (the finite-horizon LQ gain) and ``kfull``
-    (N, nz) all of it."""
+    ``y~ = Phi_y z~0 + Gamma_y U~`` [m] at ``k = 1..N`` and then at every ``stride``-th sample of
+    the look-ahead (``tail`` samples after ``N``, under the LQ law); ``k_lq`` (nz,) the first
+    row of the unconstrained minimiser ``U~* = -H^-1 F z~0`` (the finite-horizon LQ gain) and
+    ``kfull`` (N, nz) all of it; ``tail_map`` the look-ahead's strokes from ``z~_N``."""
 
     h: np.ndarray
     f: np.ndarray
     phi_y: np.ndarray
     gamma_y: np.ndarray
     kfull: np.ndarray
+    tail_map: np.ndarray
 
     @property
     def k_lq(self) -> np.ndarray:
         return self.kfull[0]
 
 
-def condense(model: PredictionModel, horizon: int) -> CondensedQP:
-    """Eliminate the states: ``Z = Phi z0 + Gamma U`` stacked over ``k = 0 .. N``."""
+def condense(model: PredictionModel, horizon: int, *, tail: int = 0, stride: int = 5
+             ) -> CondensedQP:
+    """Eliminate the states: ``Z = Phi z0 + Gamma U`` stacked over ``k = 0 .. N``.
+
+    The look-ahead extends the stroke predictions past the horizon with the inputs of the
+    infinite-horizon LQ law ``u~ = K z~`` ("dual-mode" prediction, Rossiter, Kouvaritakis &
+    Rice, Automatica 34(1), 1998): the cost is unchanged (the Riccati terminal cost is that
+    law's cost-to-go) but the soft stroke limit is seen ``tail`` samples further, long
+    enough for the axis to brake, which a 20-sample horizon at 1 kHz is not."""
     az, bz, nz, n_h = model.az, model.bz, model.az.shape[0], horizon
     phi = np.zeros(((n_h + 1) * nz, nz))
     gam = np.zeros(((n_h + 1) * nz, n_h))
@@ -169,8 +181,21 @@ def condense(model: PredictionModel, horizon: int) -> CondensedQP:
     cy = sla.block_diag(*([model.cz[None, :]] * (n_h + 1)))[1:, :]   # rows k = 1..N
     phi_y = cy @ phi
     gamma_y = cy @ gam
+    tail_map = np.zeros((0, nz))
+    if tail > 0:
+        p = dare_terminal(az, bz, model.qz, model.sz, model.rz)
+        k_inf = -(bz @ p @ az + model.sz) / (model.rz + bz @ p @ bz)
+        acl = az + np.outer(bz, k_inf)
+        rows, ak = [], np.eye(nz)
+        for j in range(1, tail + 1):
+            ak = acl @ ak
+            if j % stride == 0:
+                rows.append(model.cz @ ak)
+        tail_map = np.array(rows)                         # y~ at N + j from z~_N
+        phi_y = np.vstack([phi_y, tail_map @ phi[n_h * nz:]])
+        gamma_y = np.vstack([gamma_y, tail_map @ gam[n_h * nz:]])
     kfull = -np.linalg.solve(h, f)
-    return CondensedQP(h, f, phi_y, gamma_y, kfull)
+    return CondensedQP(h, f, phi_y, gamma_y, kfull, tail_map)
 
 
 def target_map(model: PredictionModel) -> tuple[np.ndarray, np.ndarray]:
@@ -197,6 +222,14 @@ def kalman_gain(a, b, c, bd, cd, *, input_noise: float, disturbance_noise: float
     (``disturbance_noise`` per sample) [V or m]; ``measurement_noise`` [m] on the stroke."""
     n = a.shape[0]
     if with_disturbance:
+        # Pannocchia & Rawlings (2003), eq. 7: rank [I - A, -Bd; C, Cd] = n + 1, numerically:
+        # an output disturbance on the cylinder (pole at s = +4e-5 rad/s) gives 3.5e-8, an
+        # input disturbance 6e-4, a stable plant's output disturbance ~1e-2.
+        pr = np.block([[np.eye(n) - a, -bd[:, None]], [c, np.array([[cd]])]])
+        sv = np.linalg.svd(pr, compute_uv=False)
+        if sv[-1] <= 1e-6 * sv[0]:
+            raise ValueError("the disturbance is not observable from the stroke (an output "
+                             "disturbance on a plant with an integrator); use disturbance='input'")
         aa = np.block([[a, bd[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
         ca = np.r_[c[0], cd][None, :]
         g = np.zeros((n + 1, 2))
@@ -207,13 +240,6 @@ def kalman_gain(a, b, c, bd, cd, *, input_noise: float, disturbance_noise: float
         aa, ca = a, c
         g = b.reshape(n, 1)
         w = np.array([[input_noise ** 2]])
-    if with_disturbance:
-        # Pannocchia & Rawlings (2003), eq. 7: rank [I - A, -Bd; C, Cd] = n + 1.
-        pr = np.block([[np.eye(n) - a, -bd[:, None]], [c, np.array([[cd]])]])
-        sv = np.linalg.svd(pr, compute_uv=False)
-        if sv[-1] <= 1e-10 * sv[0]:
-            raise ValueError("the disturbance is not observable from the stroke (an output "
-                             "disturbance on a plant with an integrator); use disturbance='input'")
     p = sla.solve_discrete_are(aa.T, ca.T, g @ w @ g.T, np.array([[measurement_noise ** 2]]))
     return (p @ ca.T / (ca @ p @ ca.T + measurement_noise ** 2)).reshape(-1)
 
@@ -228,29 +254,27 @@ def constraint_matrix(qp: CondensedQP, *, rate: bool, stroke: bool) -> np.ndarra
     """Rows of ``l <= A v <= u`` over ``v = [U~; eps]`` (``eps`` [um], the stroke slack, only
     with ``stroke``): the input ``U~`` (N rows); its rate (N rows: ``u~_0 - u~_prev``, then
     ``u~_k - u~_k-1``); the stroke in [um] ``Gamma_y U~ + eps >= lo`` and
-    ``Gamma_y U~ - eps <= hi`` (2N rows); ``eps >= 0``."""
+    ``Gamma_y U~ - eps <= hi`` (one row each per prediction of ``Gamma_y``); ``eps >= 0``."""
     n_h = qp.h.shape[0]
     nv = n_h + int(stroke)
     rows = [np.eye(n_h, nv)]
     if rate:
         rows.append(np.eye(n_h, nv) - np.eye(n_h, nv, -1))
     if stroke:
-        g = np.zeros((n_h, nv))
+        g = np.zeros((qp.gamma_y.shape[0], nv))
         g[:, :n_h] = qp.gamma_y / STROKE_UNIT_M
-        rows += [g + _slack_column(n_h, nv, 1.0), g + _slack_column(n_h, nv, -1.0),
-                 np.eye(1, nv, n_h)]
+        g_lo, g_hi = g.copy(), g.copy()
+        g_lo[:, n_h], g_hi[:, n_h] = 1.0, -1.0
+        rows += [g_lo, g_hi, np.eye(1, nv, n_h)]
     return np.vstack(rows)
 
 
-def _slack_column(n_h: int, nv: int, sign: float) -> np.ndarray:
-    out = np.zeros((n_h, nv))
-    out[:, n_h] = sign
-    return out
+_CVX_UNIT_M = 1e-3    # cvxpy's stroke rows and slack in mm (Clarabel is most accurate so)
 
 
 def cvxpy_problem(model: PredictionModel, horizon: int, m_r: np.ndarray, m_d: np.ndarray, *,
                   input_limit_V: float, rate_limit_V: float | None, stroke: bool,
-                  slack_l1: float, slack_l2: float):
+                  slack_l1: float, slack_l2: float, tail_map: np.ndarray):
     """The same MPC as a sparse cvxpy problem (states as variables), with Parameters for the
     estimate ``x_hat`` (n), the disturbance ``d``, the clipped reference ``r``, the previous
     input ``u_prev``, the integral ``xi`` and the stroke bounds ``lo, hi`` (deviations, [m]).
@@ -285,16 +309,19 @@ def cvxpy_problem(model: PredictionModel, horizon: int, m_r: np.ndarray, m_d: np
     parts = [x[n_h] - xs, cp.reshape(u[n_h - 1] - us, (1,), order="C")]
     if model.integral:
         parts.append(cp.reshape(xi, (1,), order="C"))
-    cost += cp.sum_squares(lp @ cp.hstack(parts))
+    z_n = cp.hstack(parts)
+    cost += cp.sum_squares(lp @ z_n)
     cons += [u <= input_limit_V, u >= -input_limit_V]
     if rate_limit_V is not None:
         du = cp.hstack([cp.reshape(u[0] - par["u_prev"], (1,), order="C"), u[1:] - u[:-1]])
         cons += [du <= rate_limit_V, du >= -rate_limit_V]
     if stroke:
-        eps = cp.Variable(nonneg=True, name="eps_um")
-        y = (x[1:] @ model.c[0] + model.cd * par["d"]) / STROKE_UNIT_M
-        cons += [y <= par["hi"] / STROKE_UNIT_M + eps, y >= par["lo"] / STROKE_UNIT_M - eps]
-        cost += slack_l1 * STROKE_UNIT_M * eps + slack_l2 * STROKE_UNIT_M ** 2 * cp.square(eps)
+        eps = cp.Variable(nonneg=True, name="eps_mm")
+        y = (x[1:] @ model.c[0] + model.cd * par["d"]) / _CVX_UNIT_M
+        if tail_map.shape[0]:      # the look-ahead: r + (strokes of the LQ law from z~_N)
+            y = cp.hstack([y, (par["r"] + tail_map @ z_n) / _CVX_UNIT_M])
+        cons += [y <= par["hi"] / _CVX_UNIT_M + eps, y >= par["lo"] / _CVX_UNIT_M - eps]
+        cost += slack_l1 * _CVX_UNIT_M * eps + slack_l2 * _CVX_UNIT_M ** 2 * cp.square(eps)
     return cp.Problem(cp.Minimize(cost), cons), par, u
 
 
@@ -379,28 +406,39 @@ def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_
     m = m2 // 2
     nv = p_inv.shape[0]
     b = np.empty(m2)
+    rows = np.empty(m2, np.int64)          # the one-sided constraints with a finite bound
+    n_rows = 0
     for j in range(m2):
         b[j] = (lower[j] if j < m else -upper[j - m]) * scale[j]
+        if b[j] > -np.inf:
+            rows[n_rows] = j
+            n_rows += 1
     x = -(p_inv @ q)
     active = np.empty(nv + 1, np.int64)
     mult = np.empty(nv + 1)
     chol = np.zeros((nv + 1, nv + 1))
     rhs = np.empty(nv + 1)
     r = np.empty(nv + 1)
+    is_active = np.zeros(m2, np.bool_)
     n_act = 0
-    tol = 1e-12
+    tol = 1e-10          # [sqrt of the cost]: the normals have unit P^-1 norm
     it = 0
     while True:
-        s = normals @ x - b
         p = -1
         worst = -tol
-        for j in range(m2):
-            if s[j] < worst:
-                worst = s[j]
+        for i in range(n_rows):
+            j = rows[i]
+            if is_active[j]:
+                continue
+            sj = -b[j]
+            for k in range(nv):
+                sj += normals[j, k] * x[k]
+            if sj < worst:
+                worst = sj
                 p = j
         if p < 0:
             break
-        sp_ = s[p]
+        sp_ = worst
         mult[n_act] = 0.0
         while True:
             it += 1
@@ -440,9 +478,11 @@ def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_
                     x_out[:] = x
                     return 1
                 active[n_act] = p
+                is_active[p] = True
                 n_act += 1
                 break
             # partial step: the constraint `drop` leaves the active set; refactor
+            is_active[active[drop]] = False
             for i in range(drop, n_act - 1):
                 active[i] = active[i + 1]
                 mult[i] = mult[i + 1]

@@ -1,0 +1,339 @@
+"""Linear MPC of the stroke (tlw.design.mpc, tlw.design.mpc_qp).
+
+References: Maciejowski, Predictive Control with Constraints, 2002, sec. 3.1-3.2 (condensed
+QP; without active constraints the MPC is the finite-horizon LQ law of the same cost) and
+sec. 3.4 (soft constraints, exact L1 penalty); Pannocchia & Rawlings, AIChE J. 49(2), 2003
+and Maeder, Borrelli & Morari, Automatica 45(10), 2009 (offset-free MPC with a disturbance
+model: zero steady-state error for a constant disturbance); Goldfarb & Idnani, Math.
+Programming 27, 1983 (dual active-set QP). Two kinds of check (STYLE.md sec. 11):
+independent implementations agreeing (three QP solvers; a backward Riccati recursion written
+here in the model's own coordinates) and closed-form truths (offset-free steady state, limits).
+The plant is the design model's own discrete linear system unless the test says otherwise.
+"""
+
+import json
+
+import control
+import numpy as np
+import pytest
+
+import tlw.design.mpc as mpc_module
+from tlw.design.base import DesignError
+from tlw.design.mpc import MPC, KalmanSettings
+from tlw.design.mpc_qp import dense_qp, solve_dual_active_set
+from tlw.design.plant_model import DesignModel, design_model_from_plant
+from tlw.plant import load_params
+
+PARAMS = load_params()
+DM = design_model_from_plant(PARAMS)
+A, B, C = (np.asarray(m, float) for m in (DM.sys_d.A, DM.sys_d.B, DM.sys_d.C))
+TS = DM.sample_time_s
+Y0 = DM.operating_stroke_m          # 2.0 m
+
+
+def _run(ctrl, reference, n, *, y0=Y0, bias_V=0.0, output_offset_m=0.0, a=A, b=B, c=C):
+    """Closed loop on the linear plant: the controller's command plus ``bias_V`` drives
+    ``x+ = A x + B u``; the controller measures ``y0 + C x + output_offset_m``. Returns the
+    true strokes and the commands (n,)."""
+    x = np.zeros(a.shape[0])
+    ys, us = np.empty(n), np.empty(n)
+    for k in range(n):
+        ys[k] = y0 + c[0] @ x
+        r = reference(k) if callable(reference) else reference
+        us[k] = ctrl.step(r, np.array([ys[k] + output_offset_m, 0.0, 0.0]))
+        x = a @ x + b[:, 0] * (us[k] + bias_V)
+    return ys, us
+
+
+def _step_at(k0, y_from, y_to):
+    return lambda k: y_from if k < k0 else y_to
+
+
+# ----------------------------------------------------------------- LQ law, written independently
+def _stage(q, qv, rr, ri):
+    """Stage cost of ``z = [x; u_prev]`` and ``u`` in the model's own coordinates:
+    ``q (Cx)^2 + qv ((C(A-I)x + CBu)/Ts)^2 + rr (u - u_prev)^2 + ri u^2``."""
+    n = A.shape[0]
+    ev = np.r_[C[0] @ (A - np.eye(n)), 0.0] / TS
+    eu = float(C[0] @ B[:, 0]) / TS
+    qz = np.zeros((n + 1, n + 1))
+    qz[:n, :n] = q * np.outer(C[0], C[0])
+    qz[n, n] = rr
+    qz += qv * np.outer(ev, ev)
+    sz = np.zeros(n + 1)
+    sz[n] = -rr
+    sz += qv * eu * ev
+    return qz, sz, rr + ri + qv * eu * eu
+
+
+def _riccati_gain(qz, sz, rz, p_terminal, steps):
+    """Backward Riccati recursion (Maciejowski 2002, sec. 3.2); the first-step gain."""
+    n = A.shape[0]
+    az = np.zeros((n + 1, n + 1))
+    az[:n, :n] = A
+    bz = np.r_[B[:, 0], 1.0]
+    p = p_terminal
+    for _ in range(steps):
+        g = bz @ p @ az + sz
+        k = -g / (rz + bz @ p @ bz)
+        p = qz + az.T @ p @ az + np.outer(g, k)
+        p = 0.5 * (p + p.T)
+    return k
+
+
+def _target(r, d):
+    """[I - A, -B; C, 0] [x_s; u_s] = [B d; r] (input disturbance d)."""
+    n = A.shape[0]
+    m = np.block([[np.eye(n) - A, -B], [C, np.zeros((1, 1))]])
+    sol = np.linalg.solve(m, np.r_[B[:, 0] * d, r])
+    return sol[:n], sol[n]
+
+
+@pytest.mark.parametrize("terminal, steps", [("output", 20), ("dare", 6000)])
+def test_unconstrained_mpc_is_the_lq_law(terminal, steps):
+    """1 mm step (peak command ~0.4 V, nothing active) and a 0.2 V input bias: every command is
+    u_s + K0 [x^ - x_s; u_prev - u_s] with K0 from the recursion above -- over the horizon with
+    the stage weight at k = N ("output"), or iterated to convergence (the Riccati terminal
+    cost, "dare": the infinite-horizon gain)."""
+    w = dict(Q_output=1e4, Q_velocity=10.0, R_rate=1e-2, R_input=1e-2)
+    ctrl = MPC(DM, **w, terminal_cost=terminal, dead_zone=False, operating_stroke_m=Y0)
+    qz, sz, rz = _stage(1e4, 10.0, 1e-2, 1e-2)
+    k0 = _riccati_gain(qz, sz, rz, qz, steps)
+    x = np.zeros(4)
+    u_prev, worst, peak = 0.0, 0.0, 0.0
+    for k in range(600):
+        y = Y0 + C[0] @ x
+        u = ctrl.step(Y0 + (1e-3 if k >= 10 else 0.0), np.array([y, 0.0, 0.0]))
+        est = ctrl.estimate_
+        xs, us = _target(est["reference_m"] - Y0, est["disturbance"])
+        expected = us + k0 @ np.r_[est["state"] - xs, u_prev - us]
+        worst, peak = max(worst, abs(u - expected)), max(peak, abs(u))
+        x = A @ x + B[:, 0] * (u + 0.2)
+        u_prev = u
+    assert set(ctrl.status_log_) == {"unconstrained"}
+    assert peak > 0.2                    # the law was exercised
+    # 1e-8 V: two double-precision computations in different state coordinates (balanced vs
+    # raw, pressures ~1e7) of the same gain; the DARE case also has the value iteration's
+    # convergence error (closed-loop poles within |z| < 0.999, 6000 steps).
+    assert worst < 1e-8
+
+
+# ----------------------------------------------------------------- solver paths agree
+def test_solver_paths_give_the_same_inputs():
+    """A 20 mm step that drives the QP against the voltage limit (9.7 V after the dead zone)
+    and a 2 V/sample rate limit: the direct OSQP path, the cvxpy path (the sparse
+    formulation, Clarabel) and the dense active-set path apply the same inputs to 1e-5 V."""
+    pytest.importorskip("cvxpy")
+    kw = dict(rate_limit_V_per_sample=2.0, operating_stroke_m=Y0)
+    ref = _step_at(10, Y0, Y0 + 0.02)
+    runs = {s: _run(MPC(DM, solver=s, **kw), ref, 160) for s in ("active-set", "osqp-direct", "cvxpy")}
+    u_cvx = runs["cvxpy"][1]
+    assert np.abs(u_cvx).max() == pytest.approx(10.0, abs=1e-6)   # the voltage limit is active
+    # 1e-5 V: the brief's agreement; Clarabel's gap tolerance 1e-10 and OSQP's 1e-7 (with
+    # polishing) each give ~1e-7 V on this QP, the active-set method is exact to rounding.
+    assert np.abs(runs["osqp-direct"][1] - u_cvx).max() < 1e-5
+    assert np.abs(runs["active-set"][1] - u_cvx).max() < 1e-5
+
+
+def test_active_set_matches_cvxpy_with_the_stroke_limit_active():
+    """From 2.5 m towards 2.7 m (beyond the 2.6 m stroke end) with an overshooting tuning: the
+    soft stroke rows and the slack (up to 5.7 mm predicted) are active; the exact solver and
+    cvxpy/Clarabel give the same closed loop."""
+    pytest.importorskip("cvxpy")
+    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5)
+    ref = _step_at(5, 2.5, 2.7)
+    y_dense, u_dense = _run(MPC(DM, **kw), ref, 120, y0=2.5)
+    ctrl = MPC(DM, solver="cvxpy", **kw)
+    y_cvx, u_cvx = _run(ctrl, ref, 120, y0=2.5)
+    assert ctrl.fallbacks_ == 0
+    # 1e-3 V: with the slack active the cost is flat along some input directions (its
+    # curvature there ~1e-2 /V^2), so the interior-point solution's relative gap of 1e-10
+    # moves the inputs by up to ~1e-4 V (measured 1.4e-4); the strokes agree to 1e-8 m.
+    assert np.abs(u_dense - u_cvx).max() < 1e-3
+    assert np.abs(y_dense - y_cvx).max() < 1e-8
+
+
+def test_integral_action_paths_agree():
+    """With the integral of the tracking error in the prediction (offset_free="integral") and
+    a 0.3 V input bias, the condensed and the cvxpy statements give the same inputs."""
+    pytest.importorskip("cvxpy")
+    kw = dict(offset_free="integral", dead_zone=False, operating_stroke_m=Y0)
+    ref = _step_at(5, Y0, Y0 + 0.02)
+    _, u_dense = _run(MPC(DM, **kw), ref, 80, bias_V=0.3)
+    _, u_cvx = _run(MPC(DM, solver="cvxpy", **kw), ref, 80, bias_V=0.3)
+    assert np.abs(u_dense).max() == pytest.approx(10.0, abs=1e-6)
+    assert np.abs(u_dense - u_cvx).max() < 1e-5          # as in the test above
+
+
+def test_dual_active_set_on_random_qps():
+    """Goldfarb-Idnani against cvxpy/Clarabel on 50 random strictly convex QPs with two-sided
+    and one-sided rows, some with as many active rows as variables."""
+    cp = pytest.importorskip("cvxpy")
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        nv, m = 6, 10
+        g = rng.standard_normal((nv, nv))
+        p = g @ g.T + 0.1 * np.eye(nv)
+        q = 3.0 * rng.standard_normal(nv)
+        a = rng.standard_normal((m, nv))
+        lo, hi = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+        lo[rng.random(m) < 0.3] = -np.inf
+        d = dense_qp(p, a)
+        x = np.empty(nv)
+        assert solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, lo, hi, 200, x) == 0
+        v = cp.Variable(nv)
+        cp.Problem(cp.Minimize(0.5 * cp.quad_form(v, p) + q @ v), [a @ v >= lo, a @ v <= hi]).solve(
+            solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
+        # 1e-6: Clarabel's accuracy at these tolerances on unit-sized data
+        assert np.abs(x - v.value).max() < 1e-6
+
+
+# ----------------------------------------------------------------- constraints
+def test_input_and_rate_limits_hold():
+    """Steps of +-30 mm with a 0.5 V/sample rate limit: |u| <= 10 V and |du| <= 0.5 V at every
+    sample, and both limits are reached (so the test can fail)."""
+    ref = lambda k: Y0 + (0.03 if (k // 300) % 2 == 0 else -0.03)  # noqa: E731
+    ctrl = MPC(DM, rate_limit_V_per_sample=0.5, dead_zone=False)
+    _, u = _run(ctrl, ref, 1200)
+    du = np.abs(np.diff(np.r_[0.0, u]))
+    assert np.abs(u).max() <= 10.0 + 1e-9          # rounding of the exact active-set solution
+    assert du.max() <= 0.5 + 1e-9
+    assert np.abs(u).max() > 10.0 - 1e-6 and du.max() > 0.5 - 1e-6
+    assert ctrl.fallbacks_ == 0
+    # With the dead zone compensated the command also stays within 10 V (the QP's limit is
+    # 9.7 V, so that 9.7 + 0.3 <= 10).
+    ctrl = MPC(DM)
+    _, u = _run(ctrl, ref, 600)
+    assert np.abs(u).max() <= 10.0 and ctrl.input_limit_V == pytest.approx(9.7)
+
+
+def test_soft_stroke_limit_keeps_the_position_inside():
+    """From 2.5 m a reference of 2.7 m is asked (the stroke ends at 2.6 m). The target is
+    clipped to 2.6 m; with an overshooting tuning (no velocity weight) the soft stroke rows and
+    their 200-sample look-ahead keep the stroke inside; without the look-ahead (the 20-sample
+    horizon alone) or without the limits the same tuning overshoots the end."""
+    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5)
+    y, _ = _run(MPC(DM, **kw), _step_at(20, 2.5, 2.7), 800, y0=2.5)
+    # 10 um: what the L1 penalty lets through while braking (measured 2 nm inside)
+    assert y.max() <= 2.6 + 1e-5
+    assert y[-1] == pytest.approx(2.6, abs=1e-6)           # settles at the stroke end
+    y_short, _ = _run(MPC(DM, stroke_lookahead_samples=0, **kw), _step_at(20, 2.5, 2.7), 800, y0=2.5)
+    y_free, _ = _run(MPC(DM, stroke_limits_m=(-np.inf, np.inf), **kw), _step_at(20, 2.5, 2.6), 800,
+                     y0=2.5)
+    assert y_short.max() > 2.6 + 5e-3 and y_free.max() > 2.6 + 5e-3   # measured 17.7 and 7.9 mm
+
+
+# ----------------------------------------------------------------- offset-free tracking
+@pytest.mark.parametrize("offset_free", ["disturbance", "integral"])
+def test_offset_free_under_a_constant_input_disturbance(offset_free):
+    """A 0.5 V bias on the plant input from the start and a 5 mm step: the stroke reaches the
+    reference with zero steady-state error (Pannocchia & Rawlings 2003, Maeder et al. 2009)."""
+    ctrl = MPC(DM, offset_free=offset_free, dead_zone=False)
+    y, _ = _run(ctrl, _step_at(10, Y0, Y0 + 0.005), 4000, bias_V=0.5)
+    # 1 um: the brief's figure (the linear plant is the design model: no model error)
+    assert np.abs(y[-200:] - (Y0 + 0.005)).max() < 1e-6
+    if offset_free == "disturbance":
+        assert ctrl.estimate_["disturbance"] == pytest.approx(0.5, abs=1e-6)   # d = the bias
+        assert ctrl.estimate_["target_input_V"] == pytest.approx(-0.5, abs=1e-6)
+
+
+def test_output_disturbance_on_a_stable_plant():
+    """An output disturbance model on a position-stable plant (2nd order, 10 mm/V static gain):
+    a constant 1 mm sensor offset is rejected in the measured stroke. On the integrating
+    cylinder the same model is refused (not observable, Pannocchia & Rawlings 2003, eq. 7)."""
+    wn, zeta = 30.0, 0.7
+    sys_c = control.ss(control.tf([0.01 * wn ** 2], [1.0, 2 * zeta * wn, wn ** 2]))
+    stable = DesignModel(sys_c, control.c2d(sys_c, TS, "zoh"), TS, PARAMS, Y0, "test plant")
+    ctrl = MPC(stable, observer=KalmanSettings(disturbance="output", disturbance_noise=1e-5),
+               dead_zone=False, operating_stroke_m=Y0)
+    a, b, c = (np.asarray(m, float) for m in (stable.sys_d.A, stable.sys_d.B, stable.sys_d.C))
+    y, _ = _run(ctrl, Y0 + 0.005, 3000, output_offset_m=1e-3, a=a, b=b, c=c)
+    assert np.abs(y[-200:] + 1e-3 - (Y0 + 0.005)).max() < 1e-6    # measured = reference
+    with pytest.raises(DesignError, match="not observable"):
+        MPC(DM, observer=KalmanSettings(disturbance="output"))
+
+
+# ----------------------------------------------------------------- fallbacks
+def test_iteration_limit_falls_back_and_is_logged():
+    """OSQP limited to one iteration: every constrained sample falls back (shifted plan, then
+    the clipped LQ input), is counted and logged, and the command stays within the limit."""
+    ctrl = MPC(DM, solver="osqp-direct", solver_settings={"max_iter": 1}, dead_zone=False)
+    _, u = _run(ctrl, _step_at(10, Y0, Y0 + 0.02), 200)
+    failed = [s for s in ctrl.status_log_ if s.startswith("fallback")]
+    assert ctrl.fallbacks_ == len(failed) > 0
+    assert all("maximum iterations reached" in s for s in failed)
+    assert {s.split(": ")[-1] for s in failed} == {"shifted plan", "clipped LQ"}
+    assert np.abs(u).max() <= 10.0
+    assert ctrl.describe()["fallbacks"] == ctrl.fallbacks_
+    assert len(ctrl.status_log_) == 200
+
+
+def test_failed_solve_applies_the_shifted_plan(monkeypatch):
+    """The solver raises from the first constrained sample on: the next inputs are those of the
+    last good plan, one per sample, then the unconstrained LQ input clipped to the limits."""
+    ctrl = MPC(DM, dead_zone=False)
+    _run(ctrl, _step_at(2, Y0, Y0 + 0.001), 8)        # a few good (unconstrained) samples
+    plan = ctrl._plan.copy()
+    assert np.abs(np.diff(plan)).max() > 1e-3         # a plan whose entries differ
+
+    def broken(*args):
+        raise RuntimeError("solver down")
+    monkeypatch.setattr(mpc_module, "solve_dual_active_set", broken)
+    monkeypatch.setattr(ctrl, "unconstrained_shortcut", False)
+    y = np.array([Y0, 0.0, 0.0])
+    u = [ctrl.step(Y0, y) for _ in range(ctrl.horizon + 2)]
+    assert np.array_equal(u[:ctrl.horizon - 1], plan[1:])
+    assert ctrl.status_log_[-1] == "fallback (error: RuntimeError: solver down): clipped LQ"
+    assert ctrl.status_log_[8] == "fallback (error: RuntimeError: solver down): shifted plan"
+    assert ctrl.fallbacks_ == ctrl.horizon + 2
+
+
+# ----------------------------------------------------------------- nonlinear plant, settings
+def test_reaches_the_position_on_the_nonlinear_plant():
+    """The design on the paper's nonlinear plant (dead zone, flow nonlinearity, friction), with
+    the dead zone compensated: a 20 mm step is reached within 0.2 mm in 1 s without more than
+    0.5 mm overshoot (the paper's aims: fast, no overshoot). Measured: 0.08 mm overshoot, a
+    +-0.1 mm friction limit cycle around the reference."""
+    from tlw.plant.integrate import make_stepper
+    from tlw.plant.layout import pack
+    from tlw.plant.operating import steady_state
+    step, p = make_stepper(), pack(PARAMS)
+    state = steady_state(PARAMS, Y0, 0.0).state()
+    ctrl = MPC(DM)
+    ys = []
+    for k in range(1200):
+        u = ctrl.step(Y0 + (0.02 if k >= 100 else 0.0), np.array([state[0], state[2], state[3]]))
+        state, status = step(state, u, TS, p, 1e-7)
+        assert status == 0
+        ys.append(state[0])
+    ys = np.array(ys)
+    assert ys.max() - (Y0 + 0.02) < 5e-4
+    assert abs(ys[-1] - (Y0 + 0.02)) < 2e-4
+
+
+def test_reset_repeats_the_run_and_describe_is_json():
+    ctrl = MPC(DM, rate_limit_V_per_sample=1.0)
+    _, u1 = _run(ctrl, _step_at(10, Y0, Y0 + 0.02), 150)
+    ctrl.reset()
+    _, u2 = _run(ctrl, _step_at(10, Y0, Y0 + 0.02), 150)
+    assert np.array_equal(u1, u2)
+    info = json.loads(json.dumps(ctrl.describe()))
+    assert info["horizon"] == 20 and info["solver"] == "active-set"
+    assert info["constraints"]["input_V"] == [-9.7, 9.7]
+    assert info["constraints"]["stroke_m_soft"] == [1.4, 2.6]
+    assert info["qp_size"] == {"variables": 21, "constraints": 2 * 20 + 2 * (20 + 40) + 1}
+    assert sum(info["status_counts"].values()) == 150
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"horizon": 0}, "horizon: expected a positive integer, got 0"),
+    ({"solver": "qpoases"}, "solver: expected one of"),
+    ({"offset_free": "none"}, "offset_free: expected 'disturbance' or 'integral'"),
+    ({"stroke_limits_m": (2.6, 1.4)}, "stroke_limits_m: expected (low, high) with low < high"),
+    ({"R_rate": 0.0, "R_input": 0.0, "Q_velocity": 0.0}, "expected at least one positive input"),
+    ({"Q_output": -1.0}, "Q_output: expected a positive finite number, got -1.0"),
+])
+def test_bad_settings_say_what_was_expected(kwargs, message):
+    with pytest.raises(DesignError) as err:
+        MPC(DM, **kwargs)
+    assert message in str(err.value)
