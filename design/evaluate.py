@@ -147,10 +147,13 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation]) -> list[dict[st
         add("(a) the smallest offset with conventional PI/PID", best in ("pi", "pid"),
             {"abs_offset_m": offsets, "smallest": best})
     iae_spread = {n: _spread(e.mass_sweep, "iae") / max(e.nominal_metrics["iae"], 1e-12) for n, e in ev.items()}
+    worst_iae = {n: float(np.nanmax(e.mass_sweep["iae"])) for n, e in ev.items()}
     if "adaptive" in ev and "pi" in ev:
+        # Quality under the changes: the worst IAE over the 0.5x-2x mass sweep, against fixed PI.
         add("(b) adaptive control keeps good quality under considerable parameter changes",
-            iae_spread["adaptive"] <= iae_spread["pi"],
-            {"iae_spread_over_mass_sweep_relative": iae_spread,
+            worst_iae["adaptive"] <= worst_iae["pi"],
+            {"worst_iae_over_mass_sweep_m_s": worst_iae,
+             "iae_spread_over_mass_sweep_relative": iae_spread,
              "worst_overshoot_percent": {n: float(np.nanmax(e.mass_sweep["overshoot_pct"])) for n, e in ev.items()}})
     if "fuzzy" in ev:
         ranked = sorted(offsets, key=offsets.get)
