@@ -35,6 +35,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+import control
 import numpy as np
 import scipy.linalg
 import scipy.signal
@@ -486,6 +487,24 @@ class StateFeedback(Controller):
         self.kalman.predict(v_eff)
         self._u_applied = saturate(self.dead_zone(v_eff), self.command_limit_V)
         return self._u_applied
+
+    def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
+        """The loop broken at the plant input (r = 0): L(z) = -u_c/u_p with the plant, the
+        Kalman filter (filter form) and the integrator; 1 + L has the closed loop's poles."""
+        if self.observer != "kalman":
+            raise DesignError("loop_transfer: only for the linear Kalman observer")
+        a, b, c = self.A, self.B, self.C
+        cm, m = self.kalman.C, self.kalman.M
+        n = a.shape[0]
+        ts = self.sample_time_s
+        k, ki = np.asarray(self.gains.state_gain, float).reshape(1, n), float(self.gains.integral_gain)
+        i_mc = np.eye(n) - m @ cm
+        a_l = np.block([[a, np.zeros((n, n)), np.zeros((n, 1))],
+                        [a @ m @ cm, a @ i_mc, np.zeros((n, 1))],
+                        [-ts * c, np.zeros((1, n)), np.ones((1, 1))]])
+        b_l = np.vstack([b, b, np.zeros((1, 1))])
+        c_l = np.hstack([k @ m @ cm, k @ i_mc, [[ki]]])
+        return control.ss(a_l, b_l, c_l, np.zeros((1, 1)), ts)
 
     def closed_loop_poles(self, observer: bool = True) -> np.ndarray:
         """Poles of the linear loop (z-plane): the augmented regulator's, then with ``observer``

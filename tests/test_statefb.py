@@ -237,3 +237,19 @@ def test_bad_settings_raise_one_line_design_errors(kwargs, message):
     with pytest.raises(DesignError, match=message) as info:
         StateFeedback(DM, **kwargs)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("method", ["lqr", "place"])
+def test_loop_transfer_closes_to_the_designed_poles(method):
+    """1 + L(z) at the plant input has exactly the regulator's and the observer's poles
+    (separation principle), so the margins reported for the loop are those of the design."""
+    from tlw.design.metrics import loop_margins
+    from tlw.design.plant_model import design_model_from_plant
+    from tlw.plant import load_params
+    dm = design_model_from_plant(load_params())
+    c = StateFeedback(dm, method=method)
+    loop = c.loop_transfer()
+    closed = np.sort_complex(np.linalg.eigvals(loop.A - loop.B @ loop.C))
+    np.testing.assert_allclose(closed, np.sort_complex(c.closed_loop_poles()), atol=1e-9)
+    m = loop_margins(loop)
+    assert m.closed_loop_stable and m.phase_margin_deg > 45     # measured 61.7 deg for both
