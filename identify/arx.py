@@ -46,7 +46,8 @@ import numpy as np
 import pandas as pd
 import scipy.linalg
 
-from tlw.identify.experiment import Experiment, IdentificationError
+from tlw.identify.experiment import (Experiment, IdentificationError, check_same_signals,
+                                     integer_setting)
 from tlw.identify.models import LinearModel
 from tlw.identify.validation import compare
 
@@ -71,20 +72,11 @@ def _as_experiments(experiments) -> list[Experiment]:
     if first.y.shape[1] != 1:
         raise IdentificationError(f"{first.name or 'experiment'}: expected one output for ARX, "
                                   f"got {first.y.shape[1]} {list(first.output_names)}")
-    for e in exps[1:]:
-        if (e.input_names, e.output_names) != (first.input_names, first.output_names):
-            raise IdentificationError(f"{e.name or 'experiment'}: expected signals {first.input_names} -> "
-                                      f"{first.output_names}, got {e.input_names} -> {e.output_names}")
-        if not np.isclose(e.dt_s, first.dt_s, rtol=1e-9):
-            raise IdentificationError(f"{e.name or 'experiment'}: expected sample time {first.dt_s} s, "
-                                      f"got {e.dt_s} s")
+    check_same_signals(exps)
     return exps
 
 
-def _int(name: str, value, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise IdentificationError(f"{name}: expected an integer >= {lo}, got {value!r}")
-    return int(value)
+_int = integer_setting
 
 
 def _per_input(name: str, value, n_u: int, lo: int) -> tuple[int, ...]:

@@ -28,7 +28,8 @@ import pandas as pd
 
 from tlw.plant.standdata import StandData, read_stand_csv
 
-__all__ = ["Experiment", "IdentificationError", "load_experiments", "file_sha256"]
+__all__ = ["Experiment", "IdentificationError", "load_experiments", "file_sha256",
+           "check_same_signals", "integer_setting"]
 
 
 class IdentificationError(ValueError):
@@ -186,3 +187,22 @@ def load_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str] = ("c
     """Read stand CSVs (tlw format, or foreign through a ``ColumnMapping``) as experiments."""
     return [Experiment.from_stand(read_stand_csv(p, mapping=mapping), inputs=inputs, outputs=outputs)
             for p in paths]
+
+
+def check_same_signals(exps: Sequence[Experiment]) -> None:
+    """Experiments fitted together must have the same signals and sample time."""
+    first = exps[0]
+    for e in exps[1:]:
+        if (e.input_names, e.output_names) != (first.input_names, first.output_names):
+            raise IdentificationError(f"{e.name or 'experiment'}: expected signals {first.input_names} -> "
+                                      f"{first.output_names}, got {e.input_names} -> {e.output_names}")
+        if not np.isclose(e.dt_s, first.dt_s, rtol=1e-9):
+            raise IdentificationError(f"{e.name or 'experiment'}: expected sample time {first.dt_s} s, "
+                                      f"got {e.dt_s} s")
+
+
+def integer_setting(name: str, value, lo: int) -> int:
+    """An integer setting >= ``lo`` (bools refused), or IdentificationError naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise IdentificationError(f"{name}: expected an integer >= {lo}, got {value!r}")
+    return int(value)

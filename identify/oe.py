@@ -49,7 +49,8 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
-from tlw.identify.experiment import Experiment, IdentificationError
+from tlw.identify.experiment import (Experiment, IdentificationError, check_same_signals,
+                                     integer_setting)
 from tlw.identify.models import LinearModel
 
 __all__ = ["OutputError", "IdentificationWarning", "steiglitz_mcbride", "stabilise"]
@@ -75,24 +76,15 @@ def _as_siso(experiments, who: str) -> list[Experiment]:
     if not exps or not all(isinstance(e, Experiment) for e in exps):
         raise IdentificationError(f"experiments: expected an Experiment or a non-empty list of them, "
                                   f"got {type(experiments).__name__}")
-    first = exps[0]
     for e in exps:
         if e.u.shape[1] != 1 or e.y.shape[1] != 1:
             raise IdentificationError(f"{e.name or 'experiment'}: expected one input and one output for "
                                       f"{who}, got {e.u.shape[1]} and {e.y.shape[1]}")
-        if (e.input_names, e.output_names) != (first.input_names, first.output_names):
-            raise IdentificationError(f"{e.name or 'experiment'}: expected signals {first.input_names} -> "
-                                      f"{first.output_names}, got {e.input_names} -> {e.output_names}")
-        if not np.isclose(e.dt_s, first.dt_s, rtol=1e-9):
-            raise IdentificationError(f"{e.name or 'experiment'}: expected sample time {first.dt_s} s, "
-                                      f"got {e.dt_s} s")
+    check_same_signals(exps)
     return exps
 
 
-def _int(name: str, value, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise IdentificationError(f"{name}: expected an integer >= {lo}, got {value!r}")
-    return int(value)
+_int = integer_setting
 
 
 def _lagged(x: np.ndarray, lags: Sequence[int]) -> np.ndarray:
