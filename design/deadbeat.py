@@ -51,6 +51,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+import control
 import numpy as np
 import scipy.signal
 
@@ -364,6 +365,15 @@ class DeadBeat(Controller):
             self.design = polynomial_design(self.polynomials, variant, integral=self.integral)
         self._op_given = operating_point
         self._reset()
+
+    def loop_transfer(self, design_model: DesignModel | None = None) -> control.TransferFunction:
+        """The loop broken at the plant input, L(z) = b s / (a r) at the dead-beat's sample time,
+        on the design polynomials (the cancelled slow pole-zero pair left out)."""
+        if self.variant == "state":
+            raise DesignError("loop_transfer: only for the polynomial (minimal, ripple_free) variants")
+        num = np.polymul(self.polynomials.b, self.design.s)
+        den = np.polymul(self.polynomials.a, self.design.r)
+        return control.tf(num, den, self.control_sample_time_s)
 
     def _reset(self) -> None:
         self._op = self._op_given

@@ -179,3 +179,21 @@ def test_default_sample_time_leaves_room_for_the_dead_zone_and_describe_is_json(
 def test_bad_settings_raise_design_errors(kwargs, message):
     with pytest.raises(DesignError, match=message):
         DeadBeat(DM, **kwargs)
+
+
+def test_loop_transfer_shows_the_fragility():
+    """1 + L has all its roots at z = 0 (finite settling), and the loop's gain margins bracket
+    1 within about +-9 %: the number behind the nonlinear plant's failure of dead-beat."""
+    import numpy as np
+    from tlw.design.catalogue import build_controller
+    from tlw.design.metrics import loop_margins
+    from tlw.design.plant_model import design_model_from_plant
+    from tlw.plant import load_params
+    dm = design_model_from_plant(load_params())
+    c = build_controller("deadbeat", dm)
+    loop = c.loop_transfer()
+    char = np.polyadd(loop.den[0][0], loop.num[0][0])
+    roots = np.roots(char / char[0])
+    assert np.max(np.abs(roots)) < 1e-2               # a 6-fold root at 0: |roots| ~ eps^(1/6)
+    m = loop_margins(loop)
+    assert m.closed_loop_stable and abs(m.gain_margin_dB) < 1.0   # measured 0.71 dB
