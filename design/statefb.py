@@ -489,8 +489,11 @@ class StateFeedback(Controller):
         return self._u_applied
 
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
-        """The loop broken at the plant input (r = 0): L(z) = -u_c/u_p with the plant, the
-        Kalman filter (filter form) and the integrator; 1 + L has the closed loop's poles."""
+        """The loop broken at the plant input (r = 0): L(z) = -C(z) G(z), with C the whole
+        controller from the measurement to the command (its Kalman filter, in filter form,
+        driven by its own command, and the integrator). This is the LQG loop, whose margins can
+        be far smaller than the state-feedback (LQ) loop's (Doyle 1978); 1 + L has the closed
+        loop's poles."""
         if self.observer != "kalman":
             raise DesignError("loop_transfer: only for the linear Kalman observer")
         a, b, c = self.A, self.B, self.C
@@ -499,10 +502,11 @@ class StateFeedback(Controller):
         ts = self.sample_time_s
         k, ki = np.asarray(self.gains.state_gain, float).reshape(1, n), float(self.gains.integral_gain)
         i_mc = np.eye(n) - m @ cm
+        a_bk = a - b @ k
         a_l = np.block([[a, np.zeros((n, n)), np.zeros((n, 1))],
-                        [a @ m @ cm, a @ i_mc, np.zeros((n, 1))],
+                        [a_bk @ m @ cm, a_bk @ i_mc, -b * ki],
                         [-ts * c, np.zeros((1, n)), np.ones((1, 1))]])
-        b_l = np.vstack([b, b, np.zeros((1, 1))])
+        b_l = np.vstack([b, np.zeros((n, 1)), np.zeros((1, 1))])
         c_l = np.hstack([k @ m @ cm, k @ i_mc, [[ki]]])
         return control.ss(a_l, b_l, c_l, np.zeros((1, 1)), ts)
 

@@ -242,7 +242,7 @@ def test_bad_settings_raise_one_line_design_errors(kwargs, message):
 @pytest.mark.parametrize("method", ["lqr", "place"])
 def test_loop_transfer_closes_to_the_designed_poles(method):
     """1 + L(z) at the plant input has exactly the regulator's and the observer's poles
-    (separation principle), so the margins reported for the loop are those of the design."""
+    (separation principle), so the margins reported are those of the designed loop."""
     from tlw.design.metrics import loop_margins
     from tlw.design.plant_model import design_model_from_plant
     from tlw.plant import load_params
@@ -252,4 +252,6 @@ def test_loop_transfer_closes_to_the_designed_poles(method):
     closed = np.sort_complex(np.linalg.eigvals(loop.A - loop.B @ loop.C))
     np.testing.assert_allclose(closed, np.sort_complex(c.closed_loop_poles()), atol=1e-9)
     m = loop_margins(loop)
-    assert m.closed_loop_stable and m.phase_margin_deg > 45     # measured 61.7 deg for both
+    # The LQG loop (observer driven by its own command): measured PM 32.8 deg (LQR), 35.0 deg
+    # (placement), far below the 61.7 deg of the LQ loop, as Doyle (1978) warns.
+    assert m.closed_loop_stable and m.phase_margin_deg > 25
