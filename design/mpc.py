@@ -57,6 +57,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import control
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -256,6 +257,7 @@ class MPC(Controller):
             base = {}                      # another cvxpy solver: only the options given
         self.solver_settings = {**base, **given}
         self.design_source = design_model.source
+        self.design_model = design_model
         self._build(design_model)
         self._reset()
 
@@ -332,6 +334,50 @@ class MPC(Controller):
         settings["warm_starting"] = self.warm_start
         self._osqp.setup(self._p_qp, self._q_qp.copy(), sp.csc_matrix(self._a_qp),
                          np.maximum(self._l, -1e30), np.minimum(self._u, 1e30), **settings)
+
+    def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
+        """The loop broken at the plant input, L(z) = -C(z) G(z), with C the unconstrained law
+        of :meth:`controller_ss`."""
+        plant = (design_model or self.design_model).sys_d
+        return -control.series(plant, self.controller_ss())
+
+    def controller_ss(self) -> control.StateSpace:
+        """The UNCONSTRAINED law (no limit active; r = 0) as a discrete system from the measured
+        stroke deviation [m] to the command [V] (before the dead-zone inverse): the observer,
+        the target map and the first row of the unconstrained gain, driven by its own command.
+        Built column by column from the (linear) one-sample update."""
+        mdl, n = self.model_, self.model_.a.shape[0]
+        c, g = mdl.c[0], self._gain
+        integral = bool(mdl.integral)
+        nk = n + 2 + int(integral)
+
+        def update(xi: np.ndarray, y: float):
+            x, d, u_prev = xi[:n], xi[n], xi[n + 1]
+            innov = y - (c @ x + mdl.cd * d)
+            x_c = x + g[:n] * innov
+            d_c = d + (g[n] * innov if self.offset_free == "disturbance" else 0.0)
+            s = self._m_d * d_c
+            z0 = np.empty(mdl.az.shape[0])
+            z0[:n] = x_c - s[:n]
+            z0[n] = u_prev - s[n]
+            if integral:
+                z0[n + 1] = xi[n + 2]
+            u = float(self._kfull[0] @ z0 + s[n])
+            nxt = np.empty(nk)
+            nxt[:n] = mdl.a @ x_c + mdl.b * u + mdl.bd * d_c
+            nxt[n], nxt[n + 1] = d_c, u
+            if integral:
+                nxt[n + 2] = xi[n + 2] - self.sample_time_s * y
+            return nxt, u
+
+        a_k = np.empty((nk, nk))
+        c_k = np.empty((1, nk))
+        for j in range(nk):
+            e = np.zeros(nk)
+            e[j] = 1.0
+            a_k[:, j], c_k[0, j] = update(e, 0.0)
+        b_k, d_k = update(np.zeros(nk), 1.0)
+        return control.ss(a_k, b_k.reshape(nk, 1), c_k, [[d_k]], self.sample_time_s)
 
     # ----------------------------------------------------------------------------------- run
     def _reset(self) -> None:

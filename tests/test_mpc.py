@@ -337,3 +337,26 @@ def test_bad_settings_say_what_was_expected(kwargs, message):
     with pytest.raises(DesignError) as err:
         MPC(DM, **kwargs)
     assert message in str(err.value)
+
+
+def test_controller_realisation_and_margins():
+    """While no limit is active the MPC is the linear system controller_ss(): its step()
+    outputs equal that system's response to the same measurements (1e-9 V), so the margins of
+    loop_transfer() are the MPC's own."""
+    import control
+    import numpy as np
+    from tlw.design.metrics import loop_margins
+    from tlw.design.mpc import MPC
+    from tlw.design.plant_model import design_model_from_plant
+    from tlw.plant import load_params
+    dm = design_model_from_plant(load_params())
+    mpc = MPC(dm, horizon=20, dead_zone=False, stroke_limits_m=(1.0, 3.0), operating_stroke_m=dm.operating_stroke_m)
+    y_op = dm.operating_stroke_m
+    rng = np.random.default_rng(0)
+    y = 2e-6 * rng.standard_normal(300)                 # small: the limits stay inactive
+    u = np.array([mpc.step(y_op, np.array([y_op + yk, 0.0, 0.0])) for yk in y])
+    assert all(s == "unconstrained" for s in mpc.status_log_)
+    ref = control.forced_response(mpc.controller_ss(), U=y).outputs.reshape(-1)
+    np.testing.assert_allclose(u, ref, atol=1e-9)
+    m = loop_margins(mpc.loop_transfer())
+    assert m.closed_loop_stable and m.phase_margin_deg > 15      # measured 26.6 deg, GM 5.1 dB
