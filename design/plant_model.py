@@ -51,11 +51,12 @@ class DesignModel:
         return self.params.valve.dead_zone_V
 
     def with_sample_time(self, sample_time_s: float) -> "DesignModel":
-        """The same model at another sample time (needs the continuous model)."""
-        if self.sys_c is None:
-            raise DesignError(f"{self.source}: a discrete model cannot be resampled; design at its "
-                              f"sample time {self.sample_time_s} s")
-        return DesignModel(self.sys_c, control.c2d(self.sys_c, sample_time_s, "zoh"), sample_time_s,
+        """The same model at another sample time (a discrete model through its continuous
+        ZOH equivalent, :func:`_d2c`)."""
+        sys_c = self.sys_c
+        if sys_c is None:
+            sys_c = control.ss(*_d2c(self.sys_d, self.sample_time_s))
+        return DesignModel(sys_c, control.c2d(sys_c, sample_time_s, "zoh"), sample_time_s,
                            self.params, self.operating_stroke_m, self.source)
 
 
@@ -102,14 +103,16 @@ def design_model_from_file(path: str | Path, params: PlantParams, *,
 
 
 def _d2c(sys: control.StateSpace, ts: float):
-    """Inverse ZOH: A_c = log(A_d)/T, B_c = (A_d - I)^-1 A_c B_d (needs no eigenvalue at 0 or 1
-    on the negative real axis)."""
+    """Inverse ZOH: logm of the augmented matrix [[A_d, B_d], [0, I]] is T [[A_c, B_c], [0, 0]]
+    (no inversion of A_d - I, so an integrator near z = 1 is fine; a real eigenvalue <= 0 has
+    no continuous equivalent)."""
     from scipy.linalg import logm
     ad, bd = np.asarray(sys.A), np.asarray(sys.B)
-    ac = np.real(logm(ad)) / ts
-    n = ad.shape[0]
-    try:
-        bc = np.linalg.solve(ad - np.eye(n), ac @ bd)
-    except np.linalg.LinAlgError:
-        raise DesignError("model has an eigenvalue at z = 1; resample it as a continuous model") from None
-    return ac, bc, np.asarray(sys.C), np.asarray(sys.D)
+    n, m = bd.shape
+    eig = np.linalg.eigvals(ad)
+    if np.any((np.abs(eig.imag) < 1e-12) & (eig.real <= 0)):
+        raise DesignError("model has a real eigenvalue <= 0 at its sample time: it has no "
+                          "continuous ZOH equivalent; design at its own sample time")
+    big = np.block([[ad, bd], [np.zeros((m, n)), np.eye(m)]])
+    log = np.real(logm(big)) / ts
+    return log[:n, :n], log[:n, n:], np.asarray(sys.C), np.asarray(sys.D)

@@ -55,3 +55,12 @@ def test_wrong_model_kind(capsys, tmp_path):
     path.write_text(json.dumps({"format": "tlw-model", "version": 99, "kind": "arx"}))
     code, _, err = run(capsys, "design", "--controller", "pi", "--model", path, "--out", tmp_path / "o")
     assert code == 2 and "version 99" in err
+
+
+def test_discrete_models_resample_through_their_continuous_equivalent():
+    import numpy as np
+    from tlw.design.plant_model import _d2c
+    integrating = control.ss([[0, 1], [0, -3]], [[0], [2]], [[1, 0]], [[0]])
+    a, b, _, _ = _d2c(control.c2d(integrating, 0.01), 0.01)
+    np.testing.assert_allclose(a, integrating.A, atol=1e-9)   # logm round trip of the exact ZOH
+    np.testing.assert_allclose(b, integrating.B, atol=1e-9)
