@@ -1,0 +1,1 @@
+"""Robustness studies and reports (issue 5): imported as tlw.report."""
