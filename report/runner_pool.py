@@ -1,0 +1,277 @@
+"""Running the (controller, scenario) tasks of a study: in process, on local processes, on Dask.
+
+Each task designs its controller from the nominal design model (once per worker process,
+cached; the design is deterministic, so every worker holds the same controller), runs a fresh
+copy of it on the scenario's plant and writes one JSON file, atomically, into the work
+directory: ``{controller}__{scenario_id}.json`` with the study's fingerprint, the runs-table
+row and, for the nominal and corner scenarios, the trace (at most :data:`TRACE_POINTS`
+samples, every k-th). A task whose file exists with the same fingerprint is skipped, so that
+a study started again resumes; a file of another study (another fingerprint) is an error.
+The numbers go through the files in every mode (JSON keeps a float's repr exactly), so the
+in-process, pool and Dask runs give identical tables.
+
+The design model travels to the workers as a cloudpickle blob (python-control's systems hold
+lambdas that plain pickle refuses).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence, TextIO
+
+import cloudpickle
+import numpy as np
+
+from tlw.design.base import Controller, DesignError
+from tlw.design.catalogue import build_controller
+from tlw.design.plant_model import DesignModel
+from tlw.design.runner import Scenario, run_closed_loop
+from tlw.design.sweeps import inflated_mass_kg
+from tlw.plant.atomic import atomic_write
+from tlw.plant.params import params_to_dict
+
+from .scenarios import ScenarioSpec, StudyError, plant_for
+
+__all__ = ["FORMAT", "TRACE_POINTS", "METRIC_COLUMNS", "TaskContext", "Task", "ProgressBar",
+           "model_token", "run_task", "execute", "read_record", "design_controller"]
+
+FORMAT = "tlw-study-run"
+#: Most samples kept of a trace (every k-th sample; plots need no more).
+TRACE_POINTS = 2000
+#: runs-table metric column -> StepMetrics attribute
+METRIC_COLUMNS = {"abs_offset_m": "abs_offset", "overshoot_pct": "overshoot_pct",
+                  "rise_time_s": "rise_time_s", "settling_time_s": "settling_time_s",
+                  "iae": "iae", "itae": "itae", "control_energy_V2_s": "control_energy_V2_s",
+                  "saturation_time_s": "saturation_time_s"}
+_TRACE_KINDS = ("nominal", "corner")
+
+_MODELS: dict[str, DesignModel] = {}
+_CONTROLLERS: dict[tuple[str, str], Controller] = {}
+
+
+@dataclass(frozen=True, eq=False)
+class TaskContext:
+    """What every task of a study shares: the design model (cloudpickle), its token, the
+    nominal scenario's settings, the integrator tolerance and the study fingerprint."""
+
+    model_blob: bytes
+    token: str
+    scenario: dict
+    rtol: float
+    fingerprint: str
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    controller: str
+    spec: ScenarioSpec
+    path: str
+
+
+def model_token(dm: DesignModel) -> str:
+    """A digest of what the design depends on: the discrete system, sample time, operating
+    stroke and the plant parameters."""
+    h = hashlib.sha256()
+    for m in (dm.sys_d.A, dm.sys_d.B, dm.sys_d.C, dm.sys_d.D):
+        h.update(np.ascontiguousarray(m, dtype=float).tobytes())
+    h.update(repr((dm.sample_time_s, dm.operating_stroke_m)).encode())
+    h.update(json.dumps(params_to_dict(dm.params), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def _model(ctx: TaskContext) -> DesignModel:
+    if ctx.token not in _MODELS:
+        _MODELS[ctx.token] = cloudpickle.loads(ctx.model_blob)
+    return _MODELS[ctx.token]
+
+
+def design_controller(ctx: TaskContext, name: str) -> Controller:
+    """The controller ``name`` designed from the context's model, cached in this process."""
+    key = (ctx.token, name)
+    if key not in _CONTROLLERS:
+        _CONTROLLERS[key] = build_controller(name, _model(ctx))
+    return _CONTROLLERS[key]
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
+    """Run one (controller, scenario), write its record file, return the record."""
+    dm = _model(ctx)
+    controller = copy.deepcopy(design_controller(ctx, task.controller))
+    spec = task.spec
+    plant = plant_for(spec, dm.params)
+    scenario = Scenario(**{**ctx.scenario, "seed": int(spec.seed)})
+    cyl = plant.cylinder
+    row: dict[str, Any] = {
+        "controller": task.controller, "scenario_id": spec.scenario_id, "kind": spec.kind,
+        "payload_kg": plant.load.payload_kg,
+        "mass_factor": float(spec.values.get("mass_factor",
+                                             inflated_mass_kg(plant) / inflated_mass_kg(dm.params))),
+        "external_force_N": plant.load.external_force_N,
+        "supply_pressure_Pa": plant.supply.supply_pressure_Pa,
+        "coulomb_friction_N": cyl.coulomb_friction_N,
+        "viscous_friction_N_s_per_m": cyl.viscous_friction_N_s_per_m,
+        "noise_scale": float(spec.values.get("noise_scale", 1.0)), "seed": int(spec.seed)}
+    trace = None
+    t0 = time.perf_counter()
+    try:
+        result = run_closed_loop(controller, plant, scenario, rtol=ctx.rtol)
+    except DesignError:             # the integrator gave up: the loop ran away
+        result = None
+    diverged = result is None or not bool(np.all(np.isfinite(result.stroke_m)))
+    if diverged:
+        row.update({c: None for c in METRIC_COLUMNS})
+    else:
+        m = result.step_metrics(step_time_s=scenario.step_time_s)
+        row.update({c: _finite(getattr(m, a)) for c, a in METRIC_COLUMNS.items()})
+        if spec.kind in _TRACE_KINDS:
+            k = max(1, math.ceil(result.time_s.size / TRACE_POINTS))
+            trace = {"time_s": result.time_s[::k].tolist(), "stroke_m": result.stroke_m[::k].tolist(),
+                     "reference_m": result.reference_m[::k].tolist()}
+    row["diverged"] = diverged
+    row.update({f"identified_{k}": float(v) for k, v in spec.identified.items()})
+    record = {"format": FORMAT, "fingerprint": ctx.fingerprint, "row": row, "trace": trace,
+              "elapsed_s": time.perf_counter() - t0}
+    atomic_write(task.path, json.dumps(record, allow_nan=False), force=True)
+    return record
+
+
+def read_record(path: str | Path, fingerprint: str) -> dict[str, Any] | None:
+    """The record of a finished task, None if there is no (complete) file; StudyError for the
+    file of another study."""
+    try:
+        record = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise StudyError(f"{path}: unreadable study result ({exc}); delete it to recompute") from None
+    if not isinstance(record, dict) or record.get("format") != FORMAT:
+        raise StudyError(f"{path}: expected a {FORMAT!r} file, got something else")
+    if record.get("fingerprint") != fingerprint:
+        raise StudyError(f"{path}: a result of another study (fingerprint "
+                         f"{record.get('fingerprint')!r}, expected {fingerprint!r}); use an "
+                         f"empty work directory")
+    return record
+
+
+class ProgressBar:
+    """A text progress bar on a stream (default stderr): bar, done/total, percent, ETA.
+
+    Redraws in place on a terminal (at most every 0.2 s); elsewhere writes a line per 10 %.
+    """
+
+    def __init__(self, total: int, *, enabled: bool = True, stream: TextIO | None = None,
+                 label: str = "study", width: int = 30) -> None:
+        self.total, self.enabled, self.label, self.width = int(total), bool(enabled), label, width
+        self.stream = sys.stderr if stream is None else stream
+        self.done = 0
+        self._t0 = time.perf_counter()
+        self._last = -1.0
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._decile = -1
+
+    def _text(self) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        fill = int(round(self.width * frac))
+        elapsed = time.perf_counter() - self._t0
+        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        eta_s = "--:--" if not math.isfinite(eta) else f"{int(eta) // 60:02d}:{int(eta) % 60:02d}"
+        return (f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} "
+                f"{100 * frac:3.0f}% ETA {eta_s}")
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self._tty:
+            if now - self._last >= 0.2 or self.done >= self.total:
+                self.stream.write("\r" + self._text())
+                self.stream.flush()
+                self._last = now
+        else:
+            decile = int(10 * self.done / self.total) if self.total else 10
+            if decile != self._decile:
+                self.stream.write(self._text() + "\n")
+                self.stream.flush()
+                self._decile = decile
+
+    def close(self) -> None:
+        if self.enabled and self._tty:
+            self.stream.write("\r" + self._text() + "\n")
+            self.stream.flush()
+
+
+def _run_local(tasks, ctx, bar):
+    for task in tasks:
+        run_task(task, ctx)
+        bar.update()
+
+
+def _run_pool(tasks, ctx, bar, n_workers):
+    with ProcessPoolExecutor(max_workers=n_workers) as pool:
+        futures = [pool.submit(run_task, task, ctx) for task in tasks]
+        try:
+            for fut in as_completed(futures):
+                fut.result()
+                bar.update()
+        except BaseException:
+            # the finished runs stay on disk (a rerun resumes); drop the queued ones
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
+def _run_dask(tasks, ctx, bar, scheduler):
+    # dask.distributed is imported only for a study on a cluster (its import takes ~1 s).
+    from dask.distributed import Client
+    from dask.distributed import as_completed as dask_completed
+    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    try:
+        shared = client.scatter(ctx, broadcast=True)
+        futures = client.map(run_task, tasks, ctx=shared, pure=False)
+        for fut in dask_completed(futures):
+            fut.result()
+            bar.update()
+    finally:
+        if client is not scheduler:
+            client.close()
+
+
+def execute(tasks: Sequence[Task], ctx: TaskContext, *, n_workers: int | None = None,
+            scheduler: Any = None, progress: bool = True,
+            on_start: Callable[[int, int], None] | None = None) -> int:
+    """Run the tasks whose record file is missing; return how many ran.
+
+    ``scheduler``: a dask.distributed address or Client (then ``n_workers`` is ignored);
+    otherwise ``n_workers`` local processes (default ``os.cpu_count()``; 1: in this process).
+    """
+    todo = [t for t in tasks if read_record(t.path, ctx.fingerprint) is None]
+    bar = ProgressBar(len(tasks), enabled=progress)
+    bar.done = len(tasks) - len(todo)
+    if on_start is not None:
+        on_start(len(todo), len(tasks))
+    if todo:
+        workers = (os.cpu_count() or 1) if n_workers is None else int(n_workers)
+        if workers < 1:
+            raise StudyError(f"n_workers: expected a positive number of processes, got {n_workers}")
+        if scheduler is not None:
+            _run_dask(todo, ctx, bar, scheduler)
+        elif workers == 1 or len(todo) == 1:
+            _run_local(todo, ctx, bar)
+        else:
+            _run_pool(todo, ctx, bar, min(workers, len(todo)))
+    bar.close()
+    return len(todo)

@@ -1,0 +1,234 @@
+"""A written specification of limits, and the check of a study against it.
+
+A specification is TOML (or its parsed dict)::
+
+    name = "positioning axis, acceptance"      # optional
+    description = "..."                         # optional
+
+    [limits]
+    max_overshoot_pct = 10.0
+    max_abs_offset_m = 1e-4
+    max_settling_time_s = 1.5
+    min_phase_margin_deg = 30.0
+
+Run limits (:data:`RUN_LIMITS`) apply to every (controller, scenario) row of the runs table;
+margin limits (:data:`MARGIN_LIMITS`) apply once per controller, to its nominal loop's margins,
+and count against every row of that controller. A diverged run fails (``"diverged"``), and so
+does a NaN metric under a limit (never settled, never rose: the metric is not met). A
+controller without margins (no linear law) is not checked against the margin limits; the
+summary says ``"n/a"``. An unknown key is an error naming the key.
+
+>>> spec = Specification.from_toml({"limits": {"max_overshoot_pct": 10}})
+>>> dict(spec.limits)
+{'max_overshoot_pct': 10.0}
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import pandas as pd
+
+__all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecResult"]
+
+#: run limit -> (runs column, "max" | "min", unit)
+RUN_LIMITS = MappingProxyType({
+    "max_abs_offset_m": ("abs_offset_m", "max", "m"),
+    "max_overshoot_pct": ("overshoot_pct", "max", "%"),
+    "max_rise_time_s": ("rise_time_s", "max", "s"),
+    "max_settling_time_s": ("settling_time_s", "max", "s"),
+    "max_iae": ("iae", "max", "m s"),
+    "max_itae": ("itae", "max", "m s^2"),
+    "max_control_energy_V2_s": ("control_energy_V2_s", "max", "V^2 s"),
+    "max_saturation_time_s": ("saturation_time_s", "max", "s"),
+})
+#: margin limit -> (margins key, "max" | "min", unit)
+MARGIN_LIMITS = MappingProxyType({
+    "min_phase_margin_deg": ("phase_margin_deg", "min", "deg"),
+    "min_gain_margin_dB": ("gain_margin_dB", "min", "dB"),
+    "min_delay_margin_s": ("delay_margin_s", "min", "s"),
+    "max_peak_sensitivity": ("peak_sensitivity", "max", ""),
+})
+_TOP_KEYS = ("name", "description", "limits")
+
+
+class SpecError(ValueError):
+    """A specification that cannot be used; the message names the key."""
+
+
+def _violates(value, bound: float, sense: str) -> bool:
+    if value is None:
+        return True
+    value = float(value)
+    if math.isnan(value):
+        return True
+    return value > bound if sense == "max" else value < bound
+
+
+def _fmt(value, bound: float, sense: str, unit: str) -> str:
+    op = ">" if sense == "max" else "<"
+    shown = "NaN" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{float(value):.4g}"
+    return f"{shown} {op} {bound:.4g}{(' ' + unit) if unit else ''}"
+
+
+@dataclass(frozen=True, eq=False)
+class Specification:
+    """Limits on the runs and on the nominal margins (see the module docstring).
+
+    Attributes
+    ----------
+    limits : mapping name -> bound
+        Names of :data:`RUN_LIMITS` and :data:`MARGIN_LIMITS` (units in the names).
+    name, description : str
+    """
+
+    limits: Mapping[str, float]
+    name: str = "specification"
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.limits, Mapping) or not self.limits:
+            raise SpecError("limits: expected a [limits] table with at least one limit")
+        out = {}
+        for key, value in self.limits.items():
+            if key not in RUN_LIMITS and key not in MARGIN_LIMITS:
+                raise SpecError(f"limits: unknown key {key!r}; expected some of "
+                                f"{[*RUN_LIMITS, *MARGIN_LIMITS]}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise SpecError(f"limits.{key}: expected a finite number, got {value!r}")
+            out[key] = float(value)
+        object.__setattr__(self, "limits", MappingProxyType(out))
+        for key in ("name", "description"):
+            if not isinstance(getattr(self, key), str):
+                raise SpecError(f"{key}: expected a string, got {getattr(self, key)!r}")
+
+    @classmethod
+    def from_toml(cls, source: str | Path | Mapping[str, Any]) -> "Specification":
+        """From a TOML file or its parsed dict; SpecError naming a bad or unknown key."""
+        if isinstance(source, Mapping):
+            data = source
+        else:
+            try:
+                with open(source, "rb") as fh:
+                    data = tomllib.load(fh)
+            except OSError as exc:
+                raise SpecError(f"{source}: cannot read the specification ({exc.strerror})") from None
+            except tomllib.TOMLDecodeError as exc:
+                raise SpecError(f"{source}: not valid TOML ({exc})") from None
+        for key in data:
+            if key not in _TOP_KEYS:
+                raise SpecError(f"specification: unknown key {key!r}; expected some of {list(_TOP_KEYS)}")
+        if "limits" not in data:
+            raise SpecError("specification: expected a [limits] table")
+        if not isinstance(data["limits"], Mapping):
+            raise SpecError(f"limits: expected a table, got {data['limits']!r}")
+        return cls(dict(data["limits"]), data.get("name", "specification"), data.get("description", ""))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "description": self.description, "limits": dict(self.limits)}
+
+    def check(self, study) -> "SpecResult":
+        """Each row of ``study.runs`` and each controller's margins against the limits.
+
+        ``study``: a :class:`tlw.report.study.StudyResult`, or anything with ``runs`` (a
+        DataFrame with ``controller``, ``scenario_id`` and the limited columns) and
+        ``margins`` (controller -> dict or None).
+        """
+        runs = study.runs
+        margins = dict(getattr(study, "margins", {}) or {})
+        run_limits = {k: v for k, v in self.limits.items() if k in RUN_LIMITS}
+        margin_limits = {k: v for k, v in self.limits.items() if k in MARGIN_LIMITS}
+        for key in run_limits:
+            column = RUN_LIMITS[key][0]
+            if column not in runs:
+                raise SpecError(f"limits.{key}: the runs table has no column {column!r}")
+        controllers = list(dict.fromkeys(runs["controller"].astype(str)))
+        margin_fail: dict[str, list[str]] = {}
+        margin_status: dict[str, str] = {}
+        for c in controllers:
+            m = margins.get(c)
+            if not margin_limits:
+                margin_status[c] = "none"
+                margin_fail[c] = []
+            elif m is None or "error" in m:
+                margin_status[c] = "n/a"
+                margin_fail[c] = []
+            else:
+                fails = []
+                for key, bound in margin_limits.items():
+                    mk, sense, unit = MARGIN_LIMITS[key]
+                    if _violates(m.get(mk), bound, sense):
+                        fails.append(f"{key} ({_fmt(m.get(mk), bound, sense, unit)})")
+                margin_fail[c] = fails
+                margin_status[c] = "fail" if fails else "pass"
+        rows = []
+        for rec in runs.to_dict(orient="records"):
+            c = str(rec["controller"])
+            fails = ["diverged"] if bool(rec.get("diverged", False)) else []
+            if not fails:
+                for key, bound in run_limits.items():
+                    col, sense, unit = RUN_LIMITS[key]
+                    if _violates(rec[col], bound, sense):
+                        fails.append(f"{key} ({_fmt(rec[col], bound, sense, unit)})")
+            fails += margin_fail.get(c, [])
+            rows.append({"controller": c, "scenario_id": str(rec["scenario_id"]),
+                         "kind": rec.get("kind"), "passed": not fails,
+                         "failed_limits": "; ".join(fails)})
+        table = pd.DataFrame(rows, columns=["controller", "scenario_id", "kind", "passed",
+                                            "failed_limits"])
+        summary = []
+        for c in controllers:
+            sub = table[table["controller"] == c]
+            names = sorted({f.split(" (")[0] for cell in sub["failed_limits"] if cell
+                            for f in cell.split("; ")})
+            summary.append({"controller": c, "n_runs": len(sub), "n_failed": int((~sub["passed"]).sum()),
+                            "passed": bool(sub["passed"].all()), "margins": margin_status[c],
+                            "failed_limits": ", ".join(names),
+                            "worst_scenarios": ", ".join(sub.loc[~sub["passed"], "scenario_id"][:5])})
+        by_controller = pd.DataFrame(summary, columns=["controller", "n_runs", "n_failed", "passed",
+                                                       "margins", "failed_limits", "worst_scenarios"])
+        return SpecResult(self, bool(table["passed"].all()) if len(table) else True, table,
+                          by_controller)
+
+
+@dataclass(frozen=True, eq=False)
+class SpecResult:
+    """The check of a study against a :class:`Specification`.
+
+    Attributes
+    ----------
+    spec : Specification
+    passed : bool
+        Every row passed (True for an empty table).
+    table : DataFrame
+        One row per (controller, scenario): ``passed`` and ``failed_limits`` (each failing
+        limit with value and bound, ``"; "``-separated, ``"diverged"`` for a diverged run).
+    by_controller : DataFrame
+        Per controller: ``n_runs``, ``n_failed``, ``passed``, ``margins`` ("pass", "fail",
+        "n/a" without a linear loop, "none" without margin limits), the names of the failing
+        limits and the first failing scenarios.
+    """
+
+    spec: Specification
+    passed: bool
+    table: pd.DataFrame
+    by_controller: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+    def summary(self) -> str:
+        """A few lines: overall verdict, then one line per controller."""
+        lines = [f"{self.spec.name}: {'PASS' if self.passed else 'FAIL'}"]
+        for rec in self.by_controller.to_dict(orient="records"):
+            verdict = "pass" if rec["passed"] else f"FAIL {rec['n_failed']}/{rec['n_runs']}"
+            extra = f" ({rec['failed_limits']})" if rec["failed_limits"] else ""
+            lines.append(f"  {rec['controller']}: {verdict}{extra}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"spec": self.spec.to_dict(), "passed": self.passed,
+                "by_controller": self.by_controller.to_dict(orient="records"),
+                "table": self.table.to_dict(orient="records")}

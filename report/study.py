@@ -1,0 +1,279 @@
+"""A robustness study: every controller, designed once at the nominal model, over many plants.
+
+>>> d = StudyDefinition(controllers=("pi",), ranges={"mass_factor": (0.5, 2.0)},
+...                     grid={}, n_montecarlo=2, seed=1)
+>>> [s.scenario_id for s in scenarios(d)]
+['nominal', 'corner-00', 'corner-01', 'mc-000', 'mc-001']
+
+:func:`run_study` designs the controllers from the design model (the nominal plant by
+default), runs each unchanged on each scenario's nonlinear plant (:mod:`tlw.report.scenarios`)
+in parallel (:mod:`tlw.report.runner_pool`: local processes, or a Dask cluster), keeps one
+result file per run in ``workdir`` (a rerun resumes) and returns a :class:`StudyResult`: the
+runs table, traces of the nominal and corner runs, the nominal loops' margins, and the
+settings (definition, seeds, parameter values, software versions, assumptions). The same
+definition and model give the same numbers, in every execution mode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import cloudpickle
+import control
+import numpy as np
+import pandas as pd
+import scipy
+
+import tlw
+from tlw.design.metrics import loop_margins
+from tlw.design.plant_model import DesignModel, design_model_from_plant
+from tlw.plant.params import load_params, params_to_dict
+
+from .runner_pool import (METRIC_COLUMNS, Task, TaskContext, design_controller, execute,
+                          model_token, read_record)
+from .scenarios import (DEFAULT_RANGES, MAX_VARIED, RANGE_KEYS, ScenarioSpec, StudyDefinition,
+                        StudyError, plant_for, scenarios)
+
+__all__ = ["RUN_COLUMNS", "StudyResult", "run_study", "StudyDefinition", "ScenarioSpec",
+           "StudyError", "scenarios", "plant_for", "RANGE_KEYS", "MAX_VARIED", "DEFAULT_RANGES"]
+
+#: The columns of ``StudyResult.runs`` (identified draws follow as ``identified_<name>``).
+RUN_COLUMNS = ("controller", "scenario_id", "kind", "payload_kg", "mass_factor",
+               "external_force_N", "supply_pressure_Pa", "coulomb_friction_N",
+               "viscous_friction_N_s_per_m", "noise_scale", "seed", *METRIC_COLUMNS, "diverged")
+
+ASSUMPTIONS = (
+    "Each controller is designed once from the nominal design model and runs unchanged on "
+    "every scenario's nonlinear plant (no redesign per scenario).",
+    "The load mass varies the inflated mass on the stroke at mid-stroke (payload at D, or the "
+    "link inertia below the nominal mass); the external force is a static rod force.",
+    "Scenarios: the nominal plant, all corners of the box of varied quantities, a grid, and "
+    "Monte-Carlo draws uniform in the box (plus the identified parameters drawn from the "
+    "model file's covariance, non-positive draws rejected).",
+    "Each scenario has its own measurement-noise seed; the noise sigmas scale with noise_scale.",
+    "A run is 'diverged' when the plant integration fails or the stroke is not finite; its "
+    "metrics are NaN.",
+    "Margins are those of the nominal linear loop broken at the plant input, for controllers "
+    "with a linear law; None otherwise.",
+)
+
+
+def _clean(obj):
+    """JSON-safe: NaN -> None, +-inf -> "inf"/"-inf", numpy scalars and arrays -> Python."""
+    if isinstance(obj, Mapping):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        return x if math.isfinite(x) else (None if math.isnan(x) else ("inf" if x > 0 else "-inf"))
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
+
+
+def _unclean(obj):
+    if isinstance(obj, dict):
+        return {k: _unclean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_unclean(v) for v in obj]
+    if obj in ("inf", "-inf"):
+        return float(obj)
+    return obj
+
+
+@dataclass(frozen=True, eq=False)
+class StudyResult:
+    """The outcome of a study (the shared schema of the report helpers).
+
+    Attributes
+    ----------
+    runs : DataFrame
+        One row per (controller, scenario), columns :data:`RUN_COLUMNS` (SI units in the
+        names; metrics NaN for a diverged run), controllers in the definition's order, then
+        the scenarios in :func:`scenarios` order.
+    traces : mapping controller -> list of (scenario_id, time_s, stroke_m, reference_m)
+        The nominal and corner runs (arrays (n,), every k-th sample, [s] and [m]).
+    margins : mapping controller -> dict or None
+        :meth:`tlw.design.metrics.Margins.to_dict` of the nominal loop, None without a linear law.
+    settings : mapping
+        ``definition``, ``seeds``, ``params``, ``design_model``, ``rtol``, ``versions``,
+        ``assumptions``, ``controllers`` (their ``describe()``) and ``execution`` (timing).
+    """
+
+    runs: pd.DataFrame
+    traces: Mapping[str, list]
+    margins: Mapping[str, dict | None]
+    settings: Mapping[str, Any]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.runs, pd.DataFrame):
+            raise StudyError(f"runs: expected a DataFrame, got {type(self.runs).__name__}")
+        missing = [c for c in ("controller", "scenario_id") if c not in self.runs]
+        if missing:
+            raise StudyError(f"runs: expected the columns {missing}")
+        for name in ("traces", "margins", "settings"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(self.runs["controller"].astype(str)))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (NaN -> null, inf -> "inf")."""
+        runs = self.runs.astype(object).where(self.runs.notna(), None)
+        return {"format": "tlw-study", "version": 1,
+                "runs": _clean(runs.to_dict(orient="records")),
+                "traces": {c: [{"scenario_id": sid, "time_s": _clean(t), "stroke_m": _clean(y),
+                                "reference_m": _clean(r)} for sid, t, y, r in tr]
+                           for c, tr in self.traces.items()},
+                "margins": _clean(dict(self.margins)), "settings": _clean(dict(self.settings))}
+
+    def to_json(self, indent: int | None = None) -> str:
+        """The whole result as JSON text (see :meth:`to_dict`)."""
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    def to_csv(self) -> str:
+        """The runs table as CSV text (floats at full precision, NaN as an empty field)."""
+        return self.runs.to_csv(index=False, float_format="%.17g", lineterminator="\n")
+
+    @classmethod
+    def from_json(cls, text: str) -> "StudyResult":
+        """The inverse of :meth:`to_json`."""
+        data = json.loads(text)
+        if not isinstance(data, dict) or data.get("format") != "tlw-study":
+            raise StudyError("study JSON: expected a 'tlw-study' document")
+        runs = pd.DataFrame(data["runs"])
+        for col in METRIC_COLUMNS:
+            if col in runs:
+                runs[col] = pd.to_numeric(runs[col]).astype(float)
+        traces = {c: [(d["scenario_id"], np.array(d["time_s"], float), np.array(d["stroke_m"], float),
+                       np.array(d["reference_m"], float)) for d in tr]
+                  for c, tr in data["traces"].items()}
+        return cls(runs, traces, _unclean(data["margins"]), data["settings"])
+
+
+def _margins(controller, dm: DesignModel) -> dict | None:
+    if hasattr(controller, "loop_transfer"):
+        loop = controller.loop_transfer(dm)
+    elif hasattr(controller, "to_tf") and np.isclose(controller.sample_time_s, dm.sample_time_s):
+        loop = controller.to_tf() * dm.sys_d
+    else:
+        return None
+    try:
+        return _unclean(_clean(loop_margins(loop).to_dict()))
+    except Exception as exc:  # noqa: BLE001 - margins are a report, not a reason to fail
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def _versions() -> dict[str, str]:
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "control": control.__version__,
+            "pandas": pd.__version__, "tlw": tlw.__version__}
+
+
+def _fingerprint(definition: StudyDefinition, token: str, rtol: float) -> str:
+    text = json.dumps({"definition": definition.to_dict(), "model": token, "rtol": rtol,
+                       "format": 1}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def run_study(definition: StudyDefinition, *, design_model: DesignModel | None = None,
+              workdir: str | Path | None = None, n_workers: int | None = None,
+              scheduler: Any = None, progress: bool = True, rtol: float = 1e-7) -> StudyResult:
+    """Run a robustness study (see the module docstring).
+
+    Parameters
+    ----------
+    definition : StudyDefinition
+    design_model : DesignModel or None
+        The nominal model the controllers are designed from, whose ``params`` are the base
+        plant of the scenarios; default the bundled plant's linearisation.
+    workdir : path or None
+        Directory of the per-run result files (created); a rerun skips the runs whose file
+        exists (resume). None: a temporary directory, removed afterwards.
+    n_workers : int or None
+        Local worker processes (default ``os.cpu_count()``; 1 runs in this process).
+    scheduler : str, dask.distributed.Client or None
+        Run the tasks on that Dask cluster instead (identical results).
+    progress : bool
+        A progress bar on stderr.
+    rtol : float
+        Relative tolerance of the plant integrator.
+    """
+    if not isinstance(definition, StudyDefinition):
+        raise StudyError(f"definition: expected a StudyDefinition, got {type(definition).__name__}")
+    t_start = time.perf_counter()
+    dm = design_model_from_plant(load_params()) if design_model is None else design_model
+    if not isinstance(dm, DesignModel):
+        raise StudyError(f"design_model: expected a DesignModel, got {type(dm).__name__}")
+    specs = scenarios(definition)
+    token = model_token(dm)
+    scenario = definition.scenario.settings()
+    scenario.pop("reference")
+    ctx = TaskContext(cloudpickle.dumps(dm), token, scenario, float(rtol),
+                      _fingerprint(definition, token, float(rtol)))
+    # Designed here once: for the margins, and cached for in-process (and forked) workers.
+    designed = {name: design_controller(ctx, name) for name in definition.controllers}
+    margins = {name: _margins(c, dm) for name, c in designed.items()}
+    tmp = tempfile.TemporaryDirectory(prefix="tlw-study-") if workdir is None else None
+    try:
+        root = Path(tmp.name if tmp else workdir)
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StudyError(f"workdir: cannot create {root} ({exc.strerror})") from None
+        tasks = [Task(name, spec, str(root / f"{name}__{spec.scenario_id}.json"))
+                 for spec in specs for name in definition.controllers]
+        n_run = execute(tasks, ctx, n_workers=n_workers, scheduler=scheduler, progress=progress)
+        records = {(t.controller, t.spec.scenario_id): read_record(t.path, ctx.fingerprint)
+                   for t in tasks}
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    rows, traces = [], {name: [] for name in definition.controllers}
+    for name in definition.controllers:
+        for spec in specs:
+            rec = records[(name, spec.scenario_id)]
+            if rec is None:
+                raise StudyError(f"{name} on {spec.scenario_id}: no result file after the run")
+            rows.append(rec["row"])
+            if rec["trace"] is not None:
+                tr = rec["trace"]
+                traces[name].append((spec.scenario_id, np.array(tr["time_s"]),
+                                     np.array(tr["stroke_m"]), np.array(tr["reference_m"])))
+    runs = pd.DataFrame(rows)
+    for col in METRIC_COLUMNS:
+        runs[col] = pd.to_numeric(runs[col]).astype(float)
+    runs["diverged"] = runs["diverged"].astype(bool)
+    runs["seed"] = runs["seed"].astype(np.int64)
+    extra = [c for c in runs.columns if c not in RUN_COLUMNS]
+    runs = runs[[*RUN_COLUMNS, *extra]]
+    settings = {
+        "definition": definition.to_dict(),
+        "seeds": {"study": definition.seed, "nominal_noise": int(definition.scenario.seed),
+                  "scenarios": {s.scenario_id: s.seed for s in specs}},
+        "scenarios": [s.to_dict() for s in specs],
+        "params": params_to_dict(dm.params), "design_model": dm.source,
+        "sample_time_s": dm.sample_time_s, "rtol": float(rtol), "versions": _versions(),
+        "assumptions": list(ASSUMPTIONS),
+        "controllers": {n: _clean(c.describe()) for n, c in designed.items()},
+        "execution": {"mode": "dask" if scheduler is not None else
+                      ("in-process" if n_workers == 1 else "processes"),
+                      "n_runs": len(tasks), "n_computed": n_run, "n_reused": len(tasks) - n_run,
+                      "elapsed_s": time.perf_counter() - t_start, "fingerprint": ctx.fingerprint},
+    }
+    return StudyResult(runs, traces, margins, settings)
