@@ -118,8 +118,14 @@ def bench_design(params) -> None:
            "target": "<= 30 s: design, nominal step and 11-point load-mass sweep for every controller"})
 
 
+def bench_robustness(params) -> None:
+    """6 controllers x 50 scenarios (10 s each): 2 local processes vs a 2-worker Dask cluster."""
+    from bench_report import bench_report
+    _emit(bench_report())
+
+
 BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch, "identify": bench_identification,
-              "design": bench_design}
+              "design": bench_design, "report": bench_robustness}
 
 
 def main(argv=None) -> int:

@@ -23,6 +23,7 @@ EXAMPLES = """examples:
   tlw identify data/prbs_payload0kg.csv --model arx --order 4,4,1 --out model.json
   tlw design --controller deadbeat --out design_out
   tlw design --controller all --model model.json --out design_out
+  tlw report --controllers pi,lqr,mpc --out report_out
   tlw pipeline --out out
 """
 
@@ -109,6 +110,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(p)
     p.add_argument("--sample-time", type=float, metavar="T", help="controller sample time [s] (default: the stand's)")
     p.add_argument("--out", default="design_out", metavar="DIR", help="output directory (default design_out)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("report", help="robustness study and HTML report; exit 1 if the specification fails")
+    p.add_argument("--study", metavar="TOML", help="study definition (controllers, ranges, grid, Monte Carlo, seed)")
+    p.add_argument("--spec", metavar="TOML", help="specification of limits (default: the bundled paper-task spec)")
+    p.add_argument("--controllers", metavar="NAMES", help="comma-separated controllers (overrides the study's)")
+    p.add_argument("--model", metavar="FILE", help="model file to design from and draw parameters from")
+    p.add_argument("--montecarlo", type=int, metavar="N", help="number of Monte-Carlo scenarios")
+    _add_params(p)
+    p.add_argument("--workdir", metavar="DIR", help="per-run results, kept for resuming (default OUT/runs)")
+    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster")
+    p.add_argument("--out", default="report_out", metavar="DIR", help="output directory (default report_out)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--json", action="store_true")
 
@@ -222,6 +237,17 @@ def _cmd_design(args) -> None:
     _emit(args, summary, summary.pop("text"))
 
 
+def _cmd_report(args) -> int:
+    from tlw.report_job import run_report
+    summary = run_report(study_file=args.study, spec_file=args.spec,
+                         controllers=args.controllers.split(",") if args.controllers else None,
+                         model=args.model, params_file=args.params, workdir=args.workdir,
+                         scheduler=args.scheduler, workers=args.workers, montecarlo=args.montecarlo,
+                         out=Path(args.out), force=args.force)
+    _emit(args, summary, summary.pop("text"))
+    return 0 if summary["passed"] else 1
+
+
 def _cmd_examples(args) -> None:
     from tlw.plant.outputs import write_examples
     files = write_examples(_params(args), Path(args.out), force=args.force)
@@ -237,7 +263,7 @@ def _cmd_pipeline(args) -> None:
 _COMMANDS = {
     "kinematics": _cmd_kinematics, "fig3": _cmd_fig3, "fig56": _cmd_fig56,
     "simulate": _cmd_simulate, "linearise": _cmd_linearise, "identify": _cmd_identify,
-    "design": _cmd_design,
+    "design": _cmd_design, "report": _cmd_report,
     "examples": _cmd_examples,
     "pipeline": _cmd_pipeline,
 }
@@ -250,17 +276,19 @@ def main(argv: list[str] | None = None) -> int:
     from tlw.design.base import DesignError
     from tlw.identify.experiment import IdentificationError
     from tlw.plant.errors import ParameterError, SignalError, StandDataError
+    from tlw.report.scenarios import StudyError
+    from tlw.report.spec import SpecError
     user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError,
-                   IdentificationError, DesignError)
+                   IdentificationError, DesignError, StudyError, SpecError)
     try:
-        _COMMANDS[args.subcommand](args)
+        status = _COMMANDS[args.subcommand](args)
     except user_errors as exc:
         print(f"tlw {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"tlw {args.subcommand}: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return int(status or 0)
 
 
 if __name__ == "__main__":

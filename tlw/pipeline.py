@@ -1,9 +1,10 @@
 """The main job, end to end on the bundled default: what ``tlw pipeline`` runs.
 
-Today (the plant issue): reproduce the paper's Figs. 3, 5 and 6, simulate the stand's four
-identification experiments (step, multisine, PRBS, APRBS) and write their stand data and plots,
-and linearise the plant at mid-stroke. Identification, design and the robustness report join
-here as their issues land.
+Reproduce the paper's Figs. 3, 5 and 6; simulate the stand's four identification experiments
+(step, multisine, PRBS, APRBS) as stand data with plots; identify the plant from them (ARX and
+the grey-box physical parameters, model files with covariance); design every controller from
+the grey-box model and evaluate it on the nonlinear plant with the load sweep; and write the
+robustness report (HTML, JSON, CSV) against the bundled specification.
 """
 
 from __future__ import annotations
@@ -11,10 +12,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from tlw.design_job import run_design
+from tlw.identify_job import run_identify
 from tlw.plant.atomic import atomic_write
 from tlw.plant.linearise import linearise
 from tlw.plant.outputs import write_experiment, write_fig3, write_fig56
 from tlw.plant.params import PlantParams
+from tlw.report_job import run_report
 
 __all__ = ["run_pipeline"]
 
@@ -37,11 +41,35 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False) -> 
     lm = linearise(params, mid, 1.0)
     summary["linearised_at"] = {"stroke_m": mid, "command_V": 1.0,
                                 "poles": [[float(p.real), float(p.imag)] for p in lm.ss.poles()]}
+    csv = {e["signal"]: e["files"][0] for e in summary["experiments"]}
+    models = out_dir / "models"
+    models.mkdir(exist_ok=True)
+    summary["identify_arx"] = run_identify(
+        [csv["prbs"]], structure="arx", order="4,4,1", validation=None, split=0.7,
+        inputs=["command_V"], outputs=["stroke_m"], integrator=False, mapping=None, free=None,
+        params_file=None, out=models / "arx.json", force=force, decimate=10)
+    summary["identify_greybox"] = run_identify(
+        [csv["step"], csv["prbs"]], structure="greybox", order=None, validation=None, split=0.7,
+        inputs=["command_V"], outputs=["stroke_m"], integrator=False, mapping=None,
+        free="extend,retract,capacity,viscous_friction,coulomb_friction", params_file=None,
+        out=models / "plant_greybox.json", force=force)
+    model_file = str(models / "plant_greybox.json")
+    summary["design"] = run_design("all", model=model_file, params_file=None, sample_time_s=None,
+                                   out=out_dir / "design", force=force)
+    summary["report"] = run_report(study_file=None, spec_file=None, controllers=["pi", "pid", "lqr", "mpc"],
+                                   model=model_file, params_file=None, workdir=None, scheduler=None,
+                                   workers=None, montecarlo=10, out=out_dir / "report", force=force)
     path = out_dir / "summary.json"
-    atomic_write(path, json.dumps(summary, indent=2, allow_nan=False) + "\n", force=force)
+    texts = {k: summary[k].pop("text", "") for k in ("identify_arx", "identify_greybox", "design", "report")}
+    atomic_write(path, json.dumps(summary, indent=2, default=str) + "\n", force=force)
     lines = [f"pipeline finished; summary in {path}",
              f"  Fig. 3: {out_dir / 'fig3' / 'fig3.png'}",
              f"  Figs. 5-6: {out_dir / 'fig56' / 'fig5.png'}, {out_dir / 'fig56' / 'fig6.png'}",
-             f"  stand data: {', '.join(e['files'][0] for e in summary['experiments'])}"]
+             f"  stand data: {', '.join(e['files'][0] for e in summary['experiments'])}",
+             f"  models: {models / 'arx.json'}, {model_file}",
+             f"  controllers: {out_dir / 'design' / 'design.json'}",
+             f"  robustness report: {summary['report']['report']} "
+             f"({'specification passed' if summary['report']['passed'] else 'specification failed'})",
+             "", texts["design"]]
     summary["text"] = "\n".join(lines)
     return summary

@@ -1,0 +1,69 @@
+"""``tlw report``: a robustness study of the chosen controllers on the nonlinear plant, checked
+against a specification, written as a self-contained HTML report with the JSON and CSV of
+every run. Exit status 1 when the specification fails (a pipeline gate)."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Sequence
+
+from tlw.design.catalogue import CONTROLLER_NAMES
+from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.plant.atomic import atomic_write_group, check_output_path
+from tlw.plant.params import load_params
+from tlw.report.html import write_report
+from tlw.report.scenarios import StudyDefinition, StudyError
+from tlw.report.spec import Specification
+from tlw.report.study import run_study
+
+__all__ = ["run_report", "DEFAULT_SPEC"]
+
+DEFAULT_SPEC = "default_spec.toml"
+
+
+def _spec(path: str | None) -> Specification:
+    if path:
+        return Specification.from_toml(path)
+    import tomllib
+    text = resources.files("tlw.report").joinpath(DEFAULT_SPEC).read_text("utf-8")
+    return Specification.from_toml(tomllib.loads(text))
+
+
+def run_report(*, study_file: str | None, spec_file: str | None, controllers: Sequence[str] | None,
+               model: str | None, params_file: str | None, workdir: str | None, scheduler: str | None,
+               workers: int | None, montecarlo: int | None, out: Path, force: bool) -> dict:
+    definition = StudyDefinition.from_toml(study_file) if study_file else StudyDefinition()
+    changes = {}
+    if controllers:
+        unknown = [c for c in controllers if c not in CONTROLLER_NAMES]
+        if unknown:
+            raise StudyError(f"--controllers: unknown {unknown}; expected some of {list(CONTROLLER_NAMES)}")
+        changes["controllers"] = tuple(controllers)
+    if montecarlo is not None:
+        changes["n_montecarlo"] = int(montecarlo)
+    if model:
+        changes["model_file"] = str(model)
+    if changes:
+        definition = StudyDefinition.from_dict({**definition.to_dict(), **changes})
+    spec = _spec(spec_file)
+    params = load_params(params_file)
+    dm = design_model_from_file(model, params) if model else design_model_from_plant(params)
+    out.mkdir(parents=True, exist_ok=True)
+    targets = [out / "report.html", out / "runs.csv", out / "runs.json", out / "spec.json"]
+    for t in targets:
+        check_output_path(t, force=force)
+    study = run_study(definition, design_model=dm, workdir=workdir or (out / "runs"),
+                      n_workers=workers, scheduler=scheduler, progress=True)
+    result = spec.check(study)
+    write_report(out / "report.html", study, result, force=force)
+    atomic_write_group({out / "runs.csv": study.to_csv(), out / "runs.json": study.to_json(),
+                        out / "spec.json": json.dumps(result.to_dict(), indent=1, default=str) + "\n"},
+                       force=force)
+    by = result.by_controller
+    lines = [f"robustness report: {out / 'report.html'} ({len(study.runs)} runs); specification "
+             f"{spec.name}: {'PASSED' if result.passed else 'FAILED'}"]
+    lines.append(by.to_string(index=False) if hasattr(by, "to_string") else str(by))
+    return {"passed": bool(result.passed), "report": str(out / "report.html"), "runs": len(study.runs),
+            "files": [str(t) for t in targets], "text": "\n".join(lines)}
