@@ -46,10 +46,17 @@ def reg_root(dp, dp_t):
 
 
 @njit(cache=True)
+def _root_and_slope(dp, dp_t):
+    """reg_root and its slope with one pair of square roots."""
+    s = dp * dp + dp_t * dp_t
+    r4 = math.sqrt(math.sqrt(s))
+    return dp / r4, (0.5 * dp * dp + dp_t * dp_t) / (s * r4)
+
+
+@njit(cache=True)
 def reg_root_slope(dp, dp_t):
     """d reg_root / d dp = (dp^2/2 + dp_t^2) / (dp^2 + dp_t^2)^(5/4) [Pa^(-1/2)]."""
-    s = dp * dp + dp_t * dp_t
-    return (0.5 * dp * dp + dp_t * dp_t) / (s * math.sqrt(math.sqrt(s)))
+    return _root_and_slope(dp, dp_t)[1]
 
 
 @njit(cache=True)
@@ -69,14 +76,6 @@ def spool_target(u, p):
 def edge_flow(g, dp, dp_t, g_leak):
     """Flow through one edge: orifice (eq 23, regularised) plus the laminar leakage."""
     return g * reg_root(dp, dp_t) + g_leak * dp
-
-
-@njit(cache=True)
-def _root_and_slope(dp, dp_t):
-    """reg_root and its slope with one pair of square roots."""
-    s = dp * dp + dp_t * dp_t
-    r4 = math.sqrt(math.sqrt(s))
-    return dp / r4, (0.5 * dp * dp + dp_t * dp_t) / (s * r4)
 
 
 @njit(cache=True)
