@@ -25,6 +25,7 @@ from .runner import ClosedLoopResult, Scenario, run_closed_loop
 from .sweeps import load_mass_variants, sweep_external_force
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
+           "controller_margins",
            "MASS_FACTORS", "FORCES_N"]
 
 #: The nominal task: a 10 mm step from mid-stroke at 0.2 s, 6 s at the stand's rate, with
@@ -62,8 +63,9 @@ def _metrics(result: ClosedLoopResult, scenario: Scenario) -> dict:
     return out
 
 
-def _margins(controller, dm: DesignModel) -> dict | None:
-    """Margins of the loop broken at the plant input, for controllers with a linear law."""
+def controller_margins(controller, dm: DesignModel) -> dict | None:
+    """Margins of the loop broken at the plant input, for controllers with a linear law
+    (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a JSON-able dict; None otherwise."""
     if hasattr(controller, "loop_transfer"):
         loop = controller.loop_transfer(dm)
     elif hasattr(controller, "to_tf") and np.isclose(controller.sample_time_s, dm.sample_time_s):
@@ -123,7 +125,7 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
     if fallbacks:
         warnings.append(f"{name}: the solver failed {fallbacks} times; the fallback input was applied")
     return ControllerEvaluation(name, controller.describe(), nominal, nominal_metrics, mass, force,
-                                _margins(controller, dm), tuple(warnings),
+                                controller_margins(controller, dm), tuple(warnings),
                                 {"design_s": t_design, "total_s": time.perf_counter() - t0},
                                 tuple(mass_results))
 

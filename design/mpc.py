@@ -466,13 +466,20 @@ class MPC(Controller):
         ax = self._a_u @ du
         return du if np.all(ax >= l) and np.all(ax <= u) else None
 
-    def _solve_dense(self, z0, us, r, lo, hi):
+    def _prepare(self, z0, us, r, lo, hi):
+        """Bounds and linear cost of this step's QP, or the exact unconstrained plan."""
         l, u = self._bounds(z0, us, r, lo, hi)
         du = self._shortcut(z0, l, u)
         if du is not None:
-            return "unconstrained", du + us
+            return l, u, du + us
+        self._q_qp[:self.horizon] = self._f2 @ z0
+        return l, u, None
+
+    def _solve_dense(self, z0, us, r, lo, hi):
+        l, u, plan = self._prepare(z0, us, r, lo, hi)
+        if plan is not None:
+            return "unconstrained", plan
         q = self._q_qp
-        q[:self.horizon] = self._f2 @ z0
         d = self._dense
         try:
             code = solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, l, u,
@@ -484,12 +491,10 @@ class MPC(Controller):
         return "solved", self._x_out[:self.horizon] + us
 
     def _solve_direct(self, z0, us, r, lo, hi):
-        l, u = self._bounds(z0, us, r, lo, hi)
-        du = self._shortcut(z0, l, u)
-        if du is not None:
-            return "unconstrained", du + us
+        l, u, plan = self._prepare(z0, us, r, lo, hi)
+        if plan is not None:
+            return "unconstrained", plan
         q = self._q_qp
-        q[:self.horizon] = self._f2 @ z0
         try:
             self._osqp.update(q=q, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30))
             res = self._osqp.solve(raise_error=False)

@@ -34,7 +34,7 @@ import pandas as pd
 import scipy
 
 import tlw
-from tlw.design.metrics import loop_margins
+from tlw.design.evaluate import controller_margins
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.plant.params import load_params, params_to_dict
 
@@ -167,16 +167,8 @@ class StudyResult:
 
 
 def _margins(controller, dm: DesignModel) -> dict | None:
-    if hasattr(controller, "loop_transfer"):
-        loop = controller.loop_transfer(dm)
-    elif hasattr(controller, "to_tf") and np.isclose(controller.sample_time_s, dm.sample_time_s):
-        loop = controller.to_tf() * dm.sys_d
-    else:
-        return None
-    try:
-        return _unclean(_clean(loop_margins(loop).to_dict()))
-    except Exception as exc:  # noqa: BLE001 - margins are a report, not a reason to fail
-        return {"error": f"{type(exc).__name__}: {exc}"}
+    m = controller_margins(controller, dm)
+    return None if m is None else _unclean(_clean(m))
 
 
 def _versions() -> dict[str, str]:
