@@ -82,6 +82,17 @@ class Controller(abc.ABC):
     def _reset(self) -> None:
         """Clear the controller's state."""
 
+    def measurement_law(self):
+        """The controller's linear law, for verifying it on any linear plant, or None.
+
+        A discrete python-control ``StateSpace`` at the rate the controller computes new
+        commands, inputs ``(reference_m, stroke_m, pressure_1_Pa, pressure_2_Pa)`` (the
+        reference, then :data:`MEASURED`), output the command [V] before saturation and
+        dead-zone compensation. None for a controller without a linear law (fuzzy, adaptive,
+        phase-sequenced): those are verified on the nonlinear plant only.
+        """
+        return None
+
     def describe(self) -> dict[str, Any]:
         """Gains and settings as a JSON-able dict (what ``tlw design`` writes)."""
         return {"controller": self.name, "sample_time_s": self.sample_time_s,

@@ -37,9 +37,8 @@ def _lqr(dm: DesignModel) -> Controller:
 
 
 def _deadbeat(dm: DesignModel) -> Controller:
-    from .deadbeat import DeadBeat, choose_sample_time
-    ts = choose_sample_time(dm, STEP_M, "ripple_free", command_limit_V=dm.command_limit_V)
-    return DeadBeat(dm, variant="ripple_free", sample_time_s=ts)
+    from .deadbeat import default_deadbeat
+    return default_deadbeat(dm, STEP_M)
 
 
 def _mpc(dm: DesignModel) -> Controller:
@@ -60,12 +59,24 @@ def _fuzzy(dm: DesignModel) -> Controller:
                                  dead_zone_V=dm.dead_zone_V, dead_zone_threshold_V=1e-3)
 
 
+def _sequence(dm: DesignModel) -> Controller:
+    from .sequence import default_sequence
+    return default_sequence(dm)
+
+
+def _gain_scheduled(dm: DesignModel) -> Controller:
+    from .adaptive import GainScheduledController
+    return GainScheduledController(dm.params, sample_time_s=dm.sample_time_s,
+                                   stroke_m=dm.operating_stroke_m)
+
+
 #: Size of the reference step the designs are sized for and evaluated with [m].
 STEP_M = 0.01
 
 CONTROLLERS: dict[str, Callable[[DesignModel], Controller]] = {
     "pi": _pi, "pid": _pid, "statefb": _statefb, "lqr": _lqr, "deadbeat": _deadbeat,
-    "mpc": _mpc, "adaptive": _adaptive, "fuzzy": _fuzzy,
+    "mpc": _mpc, "adaptive": _adaptive, "fuzzy": _fuzzy, "sequence": _sequence,
+    "gainsched": _gain_scheduled,
 }
 CONTROLLER_NAMES = tuple(CONTROLLERS)
 

@@ -55,14 +55,16 @@ import control
 import numpy as np
 import scipy.signal
 
-from tlw.design.base import Controller, DeadZoneCompensation, DesignError, saturate
+from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignError, saturate
 from tlw.design.plant_model import DesignModel
-from tlw.design.statefb import (LinearObserver, _arrays, ackermann_gain, augment,
-                                balance_system, kalman_gain, near_cancelled, tracking_gains)
+from tlw.design.statefb import (KalmanObserver, LinearObserver, _arrays, _is_physical, _zeros,
+                                ackermann_gain, augment, balance_system, default_poles, kalman_gain,
+                                near_cancelled, place_gains, tracking_gains)
+from tlw.plant.linearise import linearise
 
 __all__ = ["VARIANTS", "PlantPolynomials", "plant_polynomials", "solve_diophantine", "RSTDesign",
            "polynomial_design", "StateDeadBeatDesign", "state_design", "check_command",
-           "choose_sample_time", "DeadBeat"]
+           "choose_sample_time", "DeadBeat", "default_deadbeat"]
 
 VARIANTS = ("state", "minimal", "ripple_free")
 
@@ -435,3 +437,259 @@ class DeadBeat(Controller):
             out.update(R=d.r.tolist(), S=d.s.tolist(), t0=d.t0, B_plus=d.b_plus.tolist(),
                        settling_samples=d.settling_samples)
         return out
+
+
+def default_deadbeat(design_model: DesignModel, step_m: float) -> DeadBeat:
+    """The dead-beat design ``tlw design --controller deadbeat`` runs, sized for ``step_m`` [m]."""
+    ts = choose_sample_time(design_model, step_m, "ripple_free",
+                            command_limit_V=design_model.command_limit_V)
+    return DeadBeat(design_model, variant="ripple_free", sample_time_s=ts)
+
+
+# ----------------------------------------------------------------------------------------------
+# Finite settling on the damped plant (the default on the nonlinear plant)
+
+
+def _settle_poles(A, B, C, cancel_tol: float) -> tuple[np.ndarray, int]:
+    """Reference-model poles: all at z = 0, except that each open-loop pole a zero nearly
+    cancels goes onto that zero (the stroke then does not see it); and the number at 0."""
+    poles, zeros = np.linalg.eigvals(A), _zeros(A, B, C)
+    near = near_cancelled(poles, zeros, cancel_tol)
+    keep = np.array([zeros[np.argmin(np.abs(zeros - p))] for p in poles[near]], complex)
+    keep = keep[np.abs(keep) < 1.0]
+    n0 = A.shape[0] - keep.size
+    return np.r_[np.zeros(n0), keep], n0
+
+
+def _settle_gain(A, B, C, cancel_tol: float) -> tuple[np.ndarray, int]:
+    t = balance_system(A, B, C)
+    poles, n0 = _settle_poles(A, B, C, cancel_tol)
+    return ackermann_gain(A * t / t[:, None], B / t[:, None], poles) / t, n0
+
+
+def settle_command(design_model: DesignModel, step_m: float, sample_time_s: float | None = None, *,
+                   cancel_tol: float = 1e-2) -> float:
+    """Peak |command| [V] of the finite-settling reference model (see :class:`DampedDeadBeat`)
+    for a reference step of ``step_m`` [m] at ``sample_time_s`` [s] (default the model's)."""
+    dm = _model_at(design_model, sample_time_s)
+    A, B, C = _arrays(dm.sys_d)
+    k0, n0 = _settle_gain(A, B, C, cancel_tol)
+    n_x, n_u = tracking_gains(A, B, C)
+    kr = float(k0 @ n_x) + n_u
+    x, peak = np.zeros(A.shape[0]), 0.0
+    for _ in range(n0 + 2):          # the command is constant (up to the kept slow pole) after n0
+        u = float(kr * step_m - k0 @ x)
+        peak = max(peak, abs(u))
+        x = A @ x + B[:, 0] * u
+    return peak
+
+
+class DampedDeadBeat(Controller):
+    """Finite settling of the reference step on a damped loop (see the module docstring).
+
+    Two degrees of freedom at the sample time ``control_sample_time_s``: a finite-settling
+    reference model on the design model, x_m+ = A x_m + B u_m, u_m = -K_0 (x_m - N_x r) + N_u r
+    with the poles of A - B K_0 at z = 0 (and each nearly cancelled pole onto its zero), whose
+    stroke y_m = C x_m reaches the reference in ``settling_samples`` samples and stays; and a
+    damping regulator on the deviation from it,
+
+        u = u_m - K (x_hat - x_m) - k_i x_i,    x_i+ = x_i + Ts (y_m - y),
+
+    [K, k_i] the discrete LQR of the model augmented with the error integral (Bryson's weights,
+    :func:`tlw.design.statefb.lqr_gains`), x_hat the steady-state Kalman filter (current form)
+    from the stroke and, for a model with the plant's states, both chamber pressures: the
+    pressures give the load force p1 A1 - p2 A2 and with it the velocity, so that the regulator
+    damps the hydraulic resonance directly. On the linear model x = x_m and the regulator does
+    nothing; on any other plant it removes the deviations at the damped loop's pace.
+
+    Parameters
+    ----------
+    design_model : DesignModel
+        Resampled to the control sample time.
+    sample_time_s : float, optional
+        Control sample time [s], a multiple of ``base_sample_time_s``; default the shortest
+        whose reference-model command for ``design_step_m`` stays within
+        ``command_fraction`` of the limit less the dead zone (:func:`settle_command`).
+    measured : tuple of str, optional
+        ``MEASURED`` (stroke and pressures, default for a model with the plant's states) or
+        ``("stroke_m",)`` (default otherwise, e.g. an identified command -> stroke model).
+    command_fraction : float
+        Share of the command range the reference model may use; the rest is the regulator's.
+    base_sample_time_s : float, optional
+        Interval between calls of ``step`` [s] (the runner's); default the stand's 1 / sample rate.
+    operating_point : sequence of 3 float, optional
+        Stroke [m] and pressures [Pa] of the linearisation; default the first measurement.
+    input_noise_V : float
+        Kalman process noise on the command [V], 1 sigma per sample.
+    Q, R : optional
+        LQR weights of the augmented model (default Bryson's).
+    """
+
+    name = "deadbeat"
+
+    def __init__(self, design_model: DesignModel, *, sample_time_s: float | None = None,
+                 measured: tuple[str, ...] | None = None, command_limit_V: float | None = None,
+                 dead_zone: bool = True, design_step_m: float = 0.01, command_fraction: float = 0.8,
+                 base_sample_time_s: float | None = None, operating_point: Sequence[float] | None = None,
+                 input_noise_V: float = 0.1, bandwidth_rad_s: float = 10.0, poles=None,
+                 cancel_tol: float = 1e-2) -> None:
+        base = (1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None
+                else float(base_sample_time_s))
+        limit = design_model.command_limit_V if command_limit_V is None else command_limit_V
+        super().__init__(base, limit)
+        self.dead_zone = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0)
+        self._v_max = self.command_limit_V - self.dead_zone.width_V
+        if self._v_max <= 0:
+            raise DesignError(f"command_limit_V: expected above the dead zone {self.dead_zone.width_V} V, "
+                              f"got {limit} V")
+        if not (0.0 < command_fraction <= 1.0):
+            raise DesignError(f"command_fraction: expected a share in (0, 1], got {command_fraction}")
+        if not (math.isfinite(design_step_m) and design_step_m != 0.0):
+            raise DesignError(f"design_step_m: expected a non-zero step, got {design_step_m}")
+        physical = _is_physical(design_model)
+        measured = (MEASURED if physical else MEASURED[:1]) if measured is None else tuple(measured)
+        if measured not in (MEASURED[:1], MEASURED):
+            raise DesignError(f"measured: expected {MEASURED[:1]} or {MEASURED}, got {measured}")
+        if measured == MEASURED and not physical:
+            raise DesignError(f"measured pressures need a model with the plant's states; "
+                              f"{design_model.source} has others")
+        if sample_time_s is None:
+            sample_time_s = choose_settle_time(design_model, design_step_m,
+                                               command_limit_V=command_fraction * self._v_max,
+                                               base_sample_time_s=base, cancel_tol=cancel_tol)
+        hold = int(round(sample_time_s / base))
+        if hold < 1 or not math.isclose(hold * base, sample_time_s, rel_tol=1e-9):
+            raise DesignError(f"sample_time_s: expected a multiple of the base sample time {base:g} s, "
+                              f"got {sample_time_s:g} s")
+        self.base_sample_time_s, self.hold_samples = base, hold
+        self.control_sample_time_s = ts = hold * base
+        self.design_model = dm = _model_at(design_model, ts)
+        self.measured, self.design_step_m = measured, float(design_step_m)
+        self.command_fraction = float(command_fraction)
+        self.A, self.B, self.C = _arrays(dm.sys_d)
+        self.K0, self.settling_samples = _settle_gain(self.A, self.B, self.C, cancel_tol)
+        self.N_x, self.N_u = tracking_gains(self.A, self.B, self.C)
+        self.bandwidth_rad_s = float(bandwidth_rad_s)
+        self.gains = place_gains(dm, default_poles(dm, bandwidth_rad_s) if poles is None else poles)
+        self.kalman = KalmanObserver(dm, measured=measured, input_noise_V=input_noise_V)
+        self._op_given = None if operating_point is None else np.asarray(operating_point, float).reshape(3)
+        self._reset()
+
+    # -- the law
+    def _reset(self) -> None:
+        self.kalman.reset()
+        self._op = self._op_given
+        self._calls = 0
+        self._held = 0.0
+        self._xm = np.zeros(self.A.shape[0])
+        self._xi = 0.0
+
+    def _step(self, reference_m: float, measurement: np.ndarray) -> float:
+        if self._calls % self.hold_samples == 0:
+            if self._op is None:
+                self._op = measurement.copy()
+            self._held = self._update(reference_m - self._op[0], measurement - self._op)
+        self._calls += 1
+        return self._held
+
+    def _update(self, r: float, z: np.ndarray) -> float:
+        g, xm = self.gains, self._xm
+        x = self.kalman.update(z[self.kalman.channels])
+        um = saturate(float(-self.K0 @ (xm - self.N_x * r) + self.N_u * r), self._v_max)
+        v = float(um - g.state_gain @ (x - xm) - g.integral_gain * self._xi)
+        v_eff = saturate(v, self._v_max)
+        if abs(v) <= self._v_max:                        # anti-windup: hold the integral
+            self._xi += self.control_sample_time_s * (float(self.C[0] @ xm) - float(z[0]))
+        self._xm = self.A @ xm + self.B[:, 0] * um
+        self.kalman.predict(v_eff)
+        return saturate(self.dead_zone(v_eff), self.command_limit_V)
+
+    def measurement_law(self) -> control.StateSpace:
+        """The law without saturation at the control sample time: inputs (reference_m,
+        stroke_m, pressure_1_Pa, pressure_2_Pa) as deviations from the operating point (the
+        first measurement), output the command [V] before the dead-zone compensation; states
+        (x_m, x(k|k-1), x_i), zero at the start. Pressure inputs have zero gain when only the
+        stroke is measured."""
+        A, B, C = self.A, self.B, self.C
+        n = A.shape[0]
+        cm, m = self.kalman.C, self.kalman.M
+        k, ki = self.gains.state_gain.reshape(1, n), self.gains.integral_gain
+        k0 = self.K0.reshape(1, n)
+        kr = float(self.K0 @ self.N_x) + self.N_u
+        ts = self.control_sample_time_s
+        sel = np.zeros((cm.shape[0], 4))            # measured channels of (r, s, p1, p2)
+        for i, ch in enumerate(self.kalman.channels):
+            sel[i, 1 + ch] = 1.0
+        i_mc = np.eye(n) - m @ cm
+        # v = (K - K0) x_m - K (I - M C) x_p - k_i x_i + kr r - K M z
+        c_v = np.hstack([k - k0, -k @ i_mc, [[-ki]]])
+        d_v = np.zeros((1, 4))
+        d_v[0, 0] = kr
+        d_v -= k @ m @ sel
+        b_col = B.reshape(n, 1)
+        a_l = np.block([[A - b_col @ k0, np.zeros((n, n)), np.zeros((n, 1))],
+                        [np.zeros((n, n)), A @ i_mc, np.zeros((n, 1))],
+                        [ts * C[:1], np.zeros((1, n)), np.ones((1, 1))]])
+        b_l = np.zeros((2 * n + 1, 4))
+        b_l[:n, 0] = b_col[:, 0] * kr
+        b_l[n:2 * n] = A @ m @ sel
+        b_l[2 * n, 1] = -ts
+        a_l[n:2 * n] += b_col @ c_v
+        b_l[n:2 * n] += b_col @ d_v
+        return control.ss(a_l, b_l, c_v, d_v, ts,
+                          inputs=["reference_m", *MEASURED], outputs=["command_V"])
+
+    def plant_with_pressures(self, design_model: DesignModel | None = None) -> control.StateSpace:
+        """The plant from the command [V] to (stroke [m], p1 [Pa], p2 [Pa]) at the control sample
+        time: the linearisation of ``design_model.params`` at its operating stroke without the
+        Coulomb friction (as :func:`~tlw.design.plant_model.design_model_from_plant`), dead zone
+        compensated; for a model without the plant's states, its stroke output and zero rows."""
+        dm = self.design_model if design_model is None else design_model
+        ts = self.control_sample_time_s
+        if _is_physical(dm):
+            params = dm.params.replace("cylinder", coulomb_friction_N=0.0)
+            lin = linearise(params, dm.operating_stroke_m, 0.0,
+                            outputs=MEASURED, dead_zone="compensated")
+            return control.c2d(control.ss(lin.ss.A, lin.ss.B, lin.ss.C, lin.ss.D), ts, "zoh")
+        dm = _model_at(dm, ts)
+        A, B, C = _arrays(dm.sys_d)
+        return control.ss(A, B, np.vstack([C[:1], np.zeros((2, A.shape[0]))]), np.zeros((3, 1)), ts)
+
+    def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
+        """The loop broken at the plant input (r = 0), L(z) = -K(z) P(z), with P the plant to the
+        measured channels (:meth:`plant_with_pressures`) and K the measurement law; 1 + L has the
+        closed loop's poles."""
+        law = self.measurement_law()
+        ctrl = control.ss(law.A, law.B[:, 1:], -law.C, -law.D[:, 1:], law.dt)
+        return control.series(self.plant_with_pressures(design_model), ctrl)
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "structure": "finite-settling reference model + damping LQR "
+                f"from {'stroke and pressures' if self.measured == MEASURED else 'the stroke only (observer-based damping)'}",
+                "control_sample_time_s": self.control_sample_time_s,
+                "base_sample_time_s": self.base_sample_time_s, "hold_samples": self.hold_samples,
+                "settling_samples": self.settling_samples, "measured": list(self.measured),
+                "design_step_m": self.design_step_m, "command_fraction": self.command_fraction,
+                "peak_reference_command_V": settle_command(self.design_model, self.design_step_m),
+                "K0": self.K0.tolist(), "state_gain": self.gains.state_gain.tolist(),
+                "integral_gain": self.gains.integral_gain, "N_x": self.N_x.tolist(), "N_u": self.N_u,
+                "observer_gain": self.kalman.M.tolist(), "dead_zone_V": self.dead_zone.width_V,
+                "operating_point": None if self._op is None else self._op.tolist()}
+
+
+def choose_settle_time(design_model: DesignModel, step_m: float, *, command_limit_V: float,
+                       base_sample_time_s: float | None = None, max_samples: int = 250,
+                       cancel_tol: float = 1e-2) -> float:
+    """The shortest multiple of the base sample time [s] (up to ``max_samples`` of it) whose
+    reference-model command (:func:`settle_command`) for ``step_m`` stays within
+    ``command_limit_V``."""
+    base = (1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None
+            else float(base_sample_time_s))
+    best = math.inf
+    for k in range(1, max_samples + 1):
+        peak = settle_command(design_model, step_m, k * base, cancel_tol=cancel_tol)
+        if peak <= command_limit_V:
+            return float(round(k * base, 12))
+        best = min(best, peak)
+    raise DesignError(f"finite-settling command {best:.4g} V beyond the {command_limit_V:g} V limit "
+                      f"at every sample time up to {max_samples * base:g} s (step {step_m:g} m)")

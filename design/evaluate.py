@@ -1,11 +1,13 @@
 """Design a controller, run it on the nonlinear plant, sweep the load: what ``tlw design`` does.
 
 For each controller: design from the :class:`DesignModel` (nominal plant), run the nominal
-step scenario on the nonlinear plant with the stand's measurement chain, then the same
-controller unchanged over the load-mass sweep (0.5x to 2x the inflated mass, 11 points) and
-an external-force sweep; the step metrics of every run, their change against nominal, and the
-linear robustness figures where the controller has a linear loop transfer. Then the paper's
-four findings (Sec. 4) are checked against the numbers.
+step scenario on the nonlinear plant with the stand's measurement chain until the stroke has
+come to rest (or 40 s), then the same controller unchanged over the load-mass sweep (0.5x to
+2x the inflated mass, 11 points) and static external forces; every run is judged from its
+trajectory (:mod:`tlw.design.verdict`: settled, limit cycle, end stop, diverged, not
+settled, chatter), and a design passes only when every run does. The figures are against the
+reference; the design model's margins sit beside the plant verification. Then the paper's
+four findings (Sec. 4) are checked against the verdicts and figures.
 """
 
 from __future__ import annotations
@@ -22,15 +24,18 @@ from .catalogue import STEP_M, build_controller
 from .metrics import loop_margins
 from .plant_model import DesignModel
 from .runner import ClosedLoopResult, Scenario, run_closed_loop
-from .sweeps import load_mass_variants, sweep_external_force
+from .sweeps import load_mass_variants
+from .verdict import Verdict, judge
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
-           "controller_margins",
+           "controller_margins", "run_row", "judged_run", "relative_spread",
            "MASS_FACTORS", "FORCES_N"]
 
-#: The nominal task: a 10 mm step from mid-stroke at 0.2 s, 6 s at the stand's rate, with
-#: the stand's noise and quantisation.
-DEFAULT_SCENARIO = Scenario(duration_s=6.0, step_m=STEP_M, step_time_s=0.2, noise=True, seed=0)
+#: The nominal task: a 10 mm step from mid-stroke at 0.2 s at the stand's rate, with the
+#: stand's noise and quantisation, run until the stroke has come to rest at the reference (at
+#: least 2 s, at most 40 s: a slow integral transient is followed to its end).
+DEFAULT_SCENARIO = Scenario(duration_s=2.0, step_m=STEP_M, step_time_s=0.2, noise=True, seed=0,
+                            until_settled=True, max_duration_s=40.0)
 MASS_FACTORS = tuple(np.round(np.linspace(0.5, 2.0, 11), 10))
 FORCES_N = (-2000.0, -1000.0, 1000.0, 2000.0)
 _METRICS = ("abs_offset", "overshoot_pct", "rise_time_s", "settling_time_s", "iae", "itae",
@@ -39,7 +44,12 @@ _METRICS = ("abs_offset", "overshoot_pct", "rise_time_s", "settling_time_s", "ia
 
 @dataclass(frozen=True, eq=False)
 class ControllerEvaluation:
-    """One controller: its description, the nominal run and the sweeps."""
+    """One controller: its description, the nominal run and the sweeps, each with its verdict.
+
+    ``nominal_metrics`` and the rows of ``mass_sweep`` / ``force_sweep`` hold :func:`run_row`;
+    ``failures`` lists every failed run as ``"<case>: <failure>"``; ``passed`` is True when
+    every run passed (and the plant verification, where there is one).
+    """
 
     name: str
     description: dict
@@ -51,21 +61,49 @@ class ControllerEvaluation:
     warnings: tuple[str, ...] = ()
     timings_s: dict = field(default_factory=dict)
     mass_results: tuple = ()
+    nominal_verdict: Verdict | None = None
+    failures: tuple[str, ...] = ()
+    plant_verification: dict | None = None
+
+    @property
+    def passed(self) -> bool:
+        return not self.failures
 
 
-def _metrics(result: ClosedLoopResult, scenario: Scenario) -> dict:
-    m = result.step_metrics(step_time_s=scenario.step_time_s)
-    out = {}
-    for key in _METRICS:
-        value = getattr(m, key, None)
-        out[key] = None if value is None else float(value)
-    out["offset_m"] = float(m.offset)
-    return out
+def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
+    """The figures of one run: the verdict's (against the reference; settling time and offset
+    only for a settled run) and the effort and error integrals, plus the stepinfo figures
+    against the output's own final value under names that say so."""
+    m = result.step_metrics()
+    row = {"status": verdict.status, "passed": verdict.passed,
+           "overshoot_pct": verdict.overshoot_pct, "rise_time_s": verdict.rise_time_s,
+           "settling_time_s": verdict.settling_time_s, "offset_m": verdict.offset_m,
+           "abs_offset": None if verdict.offset_m is None else abs(verdict.offset_m),
+           "offset_below_resolution": verdict.offset_below_resolution,
+           "tail_peak_to_peak_m": verdict.tail_peak_to_peak_m,
+           "tail_frequency_Hz": verdict.tail_frequency_Hz,
+           "saturated_fraction": verdict.saturated_fraction,
+           "chatter_per_s": verdict.tail_chatter_per_s,
+           "end_stop_contact": verdict.end_stop_contact,
+           "duration_s": float(result.time_s[-1]),
+           "iae": m.iae, "itae": m.itae, "control_energy_V2_s": m.control_energy_V2_s,
+           "saturation_time_s": m.saturation_time_s,
+           "overshoot_own_final_pct": m.overshoot_own_final_pct,
+           "settling_time_own_final_s": m.settling_time_own_final_s,
+           "end_error_m": m.offset}
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
+
+
+def judged_run(controller, params, scenario: Scenario) -> tuple[ClosedLoopResult, Verdict]:
+    """Run and judge: :func:`run_closed_loop` then :func:`tlw.design.verdict.judge`."""
+    result = run_closed_loop(controller, params, scenario)
+    return result, judge(result)
 
 
 def controller_margins(controller, dm: DesignModel) -> dict | None:
     """Margins of the loop broken at the plant input, for controllers with a linear law
-    (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a JSON-able dict; None otherwise."""
+    (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a JSON-able dict; None otherwise.
+    These are the DESIGN MODEL's margins; the plant's are in the plant verification."""
     if hasattr(controller, "loop_transfer"):
         loop = controller.loop_transfer(dm)
     elif hasattr(controller, "to_tf") and np.isclose(controller.sample_time_s, dm.sample_time_s):
@@ -99,74 +137,114 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
     t0 = time.perf_counter()
     controller = build_controller(name, dm)
     t_design = time.perf_counter() - t0
-    warnings = []
-    nominal = run_closed_loop(controller, dm.params, scenario)
-    nominal_metrics = _metrics(nominal, scenario)
-    if not np.all(np.isfinite(nominal.stroke_m)):
-        raise DesignError(f"{name}: the nominal closed loop diverged")
+    warnings, failures = [], []
+    nominal, verdict = judged_run(controller, dm.params, scenario)
+    nominal_metrics = run_row(nominal, verdict)
+    failures += [f"nominal: {f}" for f in verdict.failures]
     rows, mass_results = [], []
     for factor, variant in load_mass_variants(dm.params, mass_factors):
-        res = run_closed_loop(controller, variant, scenario)
-        rows.append({"mass_factor": float(factor), **_metrics(res, scenario)})
+        res, v = judged_run(controller, variant, scenario)
+        rows.append({"mass_factor": float(factor), **run_row(res, v)})
         mass_results.append((float(factor), res))
+        failures += [f"mass x{factor:g}: {f}" for f in v.failures]
     mass = pd.DataFrame(rows)
     force_rows = []
-    for value, res in sweep_external_force(controller, dm.params, scenario, forces_N=forces_N):
-        force_rows.append({"external_force_N": float(value), **_metrics(res, scenario)})
+    for value in forces_N:
+        res, v = judged_run(controller, dm.params.with_load(external_force_N=float(value)), scenario)
+        force_rows.append({"external_force_N": float(value), **run_row(res, v)})
+        failures += [f"force {value:+g} N: {f}" for f in v.failures]
     force = pd.DataFrame(force_rows)
     for frame in (mass, force):
-        for key in _METRICS:
+        for key in ("overshoot_pct", "settling_time_s", "iae", "abs_offset"):
             nominal_value = nominal_metrics[key]
-            if nominal_value:
-                frame[f"{key}_change_percent"] = 100.0 * (frame[key] - nominal_value) / abs(nominal_value)
-    if nominal_metrics["overshoot_pct"] and nominal_metrics["overshoot_pct"] > 20:
-        warnings.append(f"{name}: nominal overshoot {nominal_metrics['overshoot_pct']:.1f} %")
+            values = pd.to_numeric(frame[key], errors="coerce")
+            frame[f"{key}_change_percent"] = (100.0 * (values - nominal_value) / abs(nominal_value)
+                                              if nominal_value else np.nan)
     fallbacks = getattr(controller, "fallbacks_", 0)
     if fallbacks:
         warnings.append(f"{name}: the solver failed {fallbacks} times; the fallback input was applied")
     return ControllerEvaluation(name, controller.describe(), nominal, nominal_metrics, mass, force,
                                 controller_margins(controller, dm), tuple(warnings),
                                 {"design_s": t_design, "total_s": time.perf_counter() - t0},
-                                tuple(mass_results))
+                                tuple(mass_results), verdict, tuple(failures))
 
 
-def _spread(frame: pd.DataFrame, key: str) -> float:
-    values = frame[key].to_numpy(dtype=float)
-    return float(np.nanmax(values) - np.nanmin(values))
+def relative_spread(frame: pd.DataFrame, key: str, nominal: float | None) -> float | None:
+    """(max - min) / |nominal| of a metric over a sweep; None if any run lacks the figure
+    (a run that did not settle has no settling time: the sweep is not comparable) or the
+    nominal is zero or missing."""
+    values = pd.to_numeric(frame[key], errors="coerce").to_numpy(dtype=float)
+    if values.size == 0 or not np.all(np.isfinite(values)) or not nominal:
+        return None
+    return float((values.max() - values.min()) / abs(nominal))
 
 
-def paper_findings(evaluations: dict[str, ControllerEvaluation]) -> list[dict[str, Any]]:
-    """The seed paper's four findings (Sec. 4), each with the numbers that decide it here."""
+def _offset_class(ev: ControllerEvaluation) -> float | None:
+    """|offset| of the settled nominal run, 0 below the resolution; None if not settled."""
+    m = ev.nominal_metrics
+    if m["status"] != "settled":
+        return None
+    return 0.0 if m["offset_below_resolution"] else float(m["abs_offset"])
+
+
+def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
+                   resolution_m: float = 0.5e-6) -> list[dict[str, Any]]:
+    """The paper's four findings (Sec. 4), each judged on the verdicts and figures here.
+
+    ``holds`` is True, False, or None where the runs cannot decide (for example every
+    offset below the encoder's resolution). Offsets are steady-state offsets of settled
+    runs; sensitivity is the relative spread (max - min) / nominal of a metric over the
+    0.5x-2x load-mass sweep, computed only when every run of the sweep settled.
+    """
     ev = evaluations
     out = []
 
-    def add(claim, holds, evidence):
-        out.append({"claim": claim, "holds": None if holds is None else bool(holds), "evidence": evidence})
+    def add(claim, holds, how, evidence):
+        out.append({"claim": claim, "holds": None if holds is None else bool(holds),
+                    "judged_by": how, "evidence": evidence})
 
-    offsets = {n: e.nominal_metrics["abs_offset"] for n, e in ev.items()}
-    if offsets:
-        best = min(offsets, key=offsets.get)
-        add("(a) the smallest offset with conventional PI/PID", best in ("pi", "pid"),
-            {"abs_offset_m": offsets, "smallest": best})
-    iae_spread = {n: _spread(e.mass_sweep, "iae") / max(e.nominal_metrics["iae"], 1e-12) for n, e in ev.items()}
-    worst_iae = {n: float(np.nanmax(e.mass_sweep["iae"])) for n, e in ev.items()}
+    offsets = {n: _offset_class(e) for n, e in ev.items()}
+    settled = {n: v for n, v in offsets.items() if v is not None}
+    if settled and ({"pi", "pid"} & set(ev)):
+        best = min(settled.values())
+        conventional = [settled[n] for n in ("pi", "pid") if n in settled]
+        ties = sorted(n for n, v in settled.items() if v == best)
+        if not conventional:
+            holds = False
+        elif best == 0.0 and len(ties) > 1:
+            holds = None if min(conventional) == 0.0 else False
+        else:
+            holds = min(conventional) <= best
+        add("(a) the smallest offset with conventional PI/PID", holds,
+            f"steady-state offset of the settled nominal runs, 0 below the {resolution_m:g} m "
+            f"resolution; undecided when several reach below it",
+            {"abs_offset_m": offsets, "smallest": ties,
+             "not_settled": sorted(n for n, v in offsets.items() if v is None)})
+    sweep = {n: {k: relative_spread(e.mass_sweep, k, e.nominal_metrics[k])
+                 for k in ("settling_time_s", "overshoot_pct", "iae")} for n, e in ev.items()}
+    failed = {n: int((~e.mass_sweep["passed"].astype(bool)).sum()) for n, e in ev.items()}
+    worst_iae = {n: float(np.nanmax(pd.to_numeric(e.mass_sweep["iae"]))) for n, e in ev.items()}
     if "adaptive" in ev and "pi" in ev:
-        # Quality under the changes: the worst IAE over the 0.5x-2x mass sweep, against fixed PI.
+        holds = failed["adaptive"] <= failed["pi"] and worst_iae["adaptive"] <= worst_iae["pi"]
         add("(b) adaptive control keeps good quality under considerable parameter changes",
-            worst_iae["adaptive"] <= worst_iae["pi"],
-            {"worst_iae_over_mass_sweep_m_s": worst_iae,
-             "iae_spread_over_mass_sweep_relative": iae_spread,
-             "worst_overshoot_percent": {n: float(np.nanmax(e.mass_sweep["overshoot_pct"])) for n, e in ev.items()}})
+            holds, "failed runs and worst IAE over the 0.5x-2x mass sweep, against fixed PI",
+            {"failed_runs_over_mass_sweep": failed, "worst_iae_over_mass_sweep_m_s": worst_iae,
+             "relative_spread_over_mass_sweep": sweep})
     if "fuzzy" in ev:
-        ranked = sorted(offsets, key=offsets.get)
-        add("(c) fuzzy control is simple, but high accuracy is hard to obtain",
-            ranked.index("fuzzy") >= len(ranked) // 2,
-            {"fuzzy_abs_offset_m": offsets["fuzzy"], "rank_of_fuzzy_by_offset": ranked.index("fuzzy") + 1,
-             "of": len(ranked)})
+        f = offsets["fuzzy"]
+        ranked = sorted(settled, key=settled.get)
+        holds = True if f is None else ranked.index("fuzzy") >= len(ranked) // 2
+        add("(c) fuzzy control is simple, but high accuracy is hard to obtain", holds,
+            "fuzzy's steady-state offset against the others' (not settled counts as inaccurate)",
+            {"fuzzy_abs_offset_m": f, "rank_by_offset": ranked})
     if "deadbeat" in ev and "pi" in ev:
-        add("(d) dead-beat is less sensitive to parameter changes than PI",
-            iae_spread["deadbeat"] < iae_spread["pi"],
-            {"iae_spread_relative": {"deadbeat": iae_spread["deadbeat"], "pi": iae_spread["pi"]},
-             "settling_spread_s": {"deadbeat": _spread(ev["deadbeat"].mass_sweep, "settling_time_s"),
-                                   "pi": _spread(ev["pi"].mass_sweep, "settling_time_s")}})
+        db, pi = sweep["deadbeat"], sweep["pi"]
+        keys = [k for k in db if db[k] is not None and pi[k] is not None]
+        holds = (None if not keys or failed["deadbeat"] or failed["pi"]
+                 else all(db[k] < pi[k] for k in keys))
+        add("(d) dead-beat is less sensitive to parameter changes than PI", holds,
+            "relative spread of settling time, overshoot and IAE over the 0.5x-2x mass sweep, "
+            "every run settled; undecided if either failed a run",
+            {"relative_spread": {"deadbeat": db, "pi": pi},
+             "failed_runs": {"deadbeat": failed["deadbeat"], "pi": failed["pi"]}})
     return out

@@ -1,7 +1,7 @@
 """Figures of merit of a closed loop: step-response metrics, loop margins, sensitivity tables.
 
 :func:`step_metrics` follows MATLAB's ``stepinfo`` (rise time 10-90 %, settling time to a 2 %
-band, overshoot and undershoot relative to the step of the output), with the crossings
+band, overshoot and undershoot relative to the reference step, the target), with the crossings
 interpolated linearly between samples, plus the offset, error integrals and control effort a
 positioning loop is judged by. :func:`loop_margins` reports every crossing of an open loop
 ``L`` the way MATLAB's ``allmargin`` does, the most critical of each, the peak sensitivity and
@@ -38,16 +38,24 @@ class StepMetrics:
     ----------
     step_time_s : time of the step [s]; every window below runs from it to the record's end
     initial_value : y at the step, y0
-    final_value : y_final, the mean of y over the last 5 % of the record (or as given)
+    final_value : y_final, the value the percentages and times are measured against: the
+        reference's last value r_final (MATLAB ``stepinfo(y, t, yfinal)`` with yfinal the
+        target), or as given
     step_size : y_final - y0, the basis of the percentages
     reference_final : the reference's last value r_final
-    offset, abs_offset : steady-state error r_final - mean(y over the last 5 %), and |offset|
+    offset, abs_offset : the error r_final - mean(y over the last 5 % of the record), and its
+        magnitude: the end of THIS record, a steady-state offset only if the loop has settled
+        (:func:`tlw.design.verdict.judge` reports the settled one)
     overshoot_pct : 100 max(0, max sign(step) (y - y_final)) / |step|
     undershoot_pct : 100 max(0, -min sign(step) (y - y0)) / |step| (the wrong-way excursion)
     rise_time_s : from the first crossing of y0 + 10 % step to the first of y0 + 90 % step
     settling_time_s : the last time |y - y_final| > threshold |step| (stepinfo's 2 %), from the
         step; 0 if never outside, NaN if still outside at the end
     peak : y at the largest excursion sign(step) (y - y0); peak_time_s its time from the step
+    own_final_value : the mean of y over the last 5 % of the record
+    overshoot_own_final_pct, rise_time_own_final_s, settling_time_own_final_s : the same
+        figures against ``own_final_value`` (MATLAB ``stepinfo(y, t)`` without yfinal); they
+        hide a steady-state error and call an unsettled record's last level "final"
     iae, itae, ise : int |e| dt, int (t - t_step) |e| dt, int e^2 dt with e = r - y
         (trapezoidal) [unit s, unit s^2, unit^2 s]
     control_energy_V2_s, control_abs_V_s : int u^2 dt [V^2 s], int |u| dt [V s], u held over
@@ -74,6 +82,10 @@ class StepMetrics:
     control_energy_V2_s: float
     control_abs_V_s: float
     saturation_time_s: float
+    own_final_value: float = math.nan
+    overshoot_own_final_pct: float = math.nan
+    rise_time_own_final_s: float = math.nan
+    settling_time_own_final_s: float = math.nan
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -115,7 +127,9 @@ def step_metrics(t, y, r, u=None, *, settling_threshold: float = 0.02,
     rise : the rise-time limits as fractions of the step (MATLAB's default 10-90 %)
     step_time_s : time of the step [s]; the windows start at the first sample at or after it
     command_limit_V : |u| at which the command counts as saturated [V]
-    y_final : the final value, default the mean of y over the last 5 % of the record
+    y_final : the final value the figures are measured against, default the reference's
+        last value (the target); the ``*_own_final`` figures use the mean of y over the last
+        5 % of the record
     y_initial : the value before the step, default y at the step (MATLAB's ``stepinfo`` of a
         system object takes 0, the rest state before a response with feedthrough jumps)
 
@@ -136,36 +150,16 @@ def step_metrics(t, y, r, u=None, *, settling_threshold: float = 0.02,
     ts, ys, es = t[k0:] - t[k0], y[k0:], r[k0:] - y[k0:]
     tail = y[int(math.floor(0.95 * n)):]
     y_mean = float(np.mean(tail))
-    yf = y_mean if y_final is None else float(y_final)
+    yf = float(r[-1]) if y_final is None else float(y_final)
     y0 = float(y[k0]) if y_initial is None else float(y_initial)
-    step = yf - y0
-    nan = math.nan
-    if step != 0.0:
-        sgn = math.copysign(1.0, step)
-        z = sgn * (ys - y0) / abs(step)            # 0 at the start, 1 at the final value
-        over = 100.0 * max(0.0, float(np.max(z)) - 1.0)
-        under = 100.0 * max(0.0, -float(np.min(z)))
-        t_lo, t_hi = _first_crossing(ts, z, rise[0]), _first_crossing(ts, z, rise[1])
-        rise_time = t_hi - t_lo
-        dev = np.abs(ys - yf) / abs(step)
-        out = np.flatnonzero(dev > settling_threshold)
-        if out.size == 0:
-            settling = 0.0
-        elif out[-1] == ts.size - 1:
-            settling = nan
-        else:
-            i = out[-1]
-            settling = float(ts[i] + (dev[i] - settling_threshold) / (dev[i] - dev[i + 1])
-                             * (ts[i + 1] - ts[i]))
-        ip = int(np.argmax(z))
-        peak, peak_time = float(ys[ip]), float(ts[ip])
-    else:
-        over = under = rise_time = settling = peak = peak_time = nan
+    main = _step_figures(ts, ys, y0, yf, settling_threshold, rise)
+    own = _step_figures(ts, ys, y0, y_mean, settling_threshold, rise)
+    over, under, rise_time, settling, peak, peak_time = main
     ae = np.abs(es)
     iae = float(np.trapezoid(ae, ts))
     itae = float(np.trapezoid(ts * ae, ts))
     ise = float(np.trapezoid(es * es, ts))
-    energy = absu = sat = nan
+    energy = absu = sat = math.nan
     if u is not None:
         uu = _vector("u", u, n)[k0:-1]
         dts = np.diff(ts)
@@ -173,8 +167,36 @@ def step_metrics(t, y, r, u=None, *, settling_threshold: float = 0.02,
         if command_limit_V is not None:
             sat = float(np.sum(dts[np.abs(uu) >= command_limit_V * (1.0 - 1e-9)]))
     offset = float(r[-1]) - y_mean
-    return StepMetrics(float(t[k0]), y0, yf, step, float(r[-1]), offset, abs(offset), over, under,
-                       rise_time, settling, peak, peak_time, iae, itae, ise, energy, absu, sat)
+    return StepMetrics(float(t[k0]), y0, yf, yf - y0, float(r[-1]), offset, abs(offset), over,
+                       under, rise_time, settling, peak, peak_time, iae, itae, ise, energy, absu,
+                       sat, y_mean, own[0], own[2], own[3])
+
+
+def _step_figures(ts, ys, y0: float, yf: float, settling_threshold: float,
+                  rise: tuple[float, float]) -> tuple[float, ...]:
+    """(overshoot %, undershoot %, rise time, settling time, peak, peak time) of ys against
+    the final value yf; NaN for a zero step."""
+    step = yf - y0
+    nan = math.nan
+    if step == 0.0:
+        return nan, nan, nan, nan, nan, nan
+    sgn = math.copysign(1.0, step)
+    z = sgn * (ys - y0) / abs(step)            # 0 at the start, 1 at the final value
+    over = 100.0 * max(0.0, float(np.max(z)) - 1.0)
+    under = 100.0 * max(0.0, -float(np.min(z)))
+    rise_time = _first_crossing(ts, z, rise[1]) - _first_crossing(ts, z, rise[0])
+    dev = np.abs(ys - yf) / abs(step)
+    out = np.flatnonzero(dev > settling_threshold)
+    if out.size == 0:
+        settling = 0.0
+    elif out[-1] == ts.size - 1:
+        settling = nan
+    else:
+        i = out[-1]
+        settling = float(ts[i] + (dev[i] - settling_threshold) / (dev[i] - dev[i + 1])
+                         * (ts[i + 1] - ts[i]))
+    ip = int(np.argmax(z))
+    return over, under, rise_time, settling, float(ys[ip]), float(ts[ip])
 
 
 @dataclass(frozen=True)

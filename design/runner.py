@@ -42,8 +42,10 @@ from tlw.plant.integrate import STATUS_OK, make_stepper
 from tlw.plant.layout import P_F_EXT, STATE_NAMES, pack
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
+from tlw.plant.standdata import StandData
 
-__all__ = ["Scenario", "ClosedLoopResult", "run_closed_loop", "plot_closed_loop"]
+__all__ = ["Scenario", "SettleRule", "SETTLE_RULE", "ClosedLoopResult", "run_closed_loop",
+           "plot_closed_loop"]
 
 _PLANTS = ("nonlinear", "linear")
 
@@ -86,6 +88,13 @@ class Scenario:
         Round the measured channels to the encoder's and ADC's resolution.
     command_dac : bool
         Round the applied command to the DAC's step (``stand.command_quantum_V``).
+    until_settled : bool
+        Run on past ``duration_s`` until the stroke has come to rest at the reference (the
+        runner's stopping rule, :data:`SETTLE_RULE`), at most ``max_duration_s``; the run also
+        stops early at an end stop or once the error exceeds three steps (the verdict is then
+        certain). A step reference only.
+    max_duration_s : float or None
+        The longest run with ``until_settled`` [s] (default 40 s).
     """
 
     duration_s: float = 5.0
@@ -99,6 +108,8 @@ class Scenario:
     seed: int = 0
     quantise: bool = True
     command_dac: bool = False
+    until_settled: bool = False
+    max_duration_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("duration_s", "step_m", "step_time_s", "force_step_N", "force_step_time_s"):
@@ -125,18 +136,35 @@ class Scenario:
             object.__setattr__(self, "reference_m", _readonly(r))
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise DesignError(f"Scenario.seed: expected a non-negative integer, got {self.seed!r}")
-        for name in ("noise", "quantise", "command_dac"):
+        if self.max_duration_s is not None:
+            v = self.max_duration_s
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v) \
+                    or v < self.duration_s:
+                raise DesignError(f"Scenario.max_duration_s: expected a time >= duration_s "
+                                  f"({self.duration_s} s), got {v!r}")
+            object.__setattr__(self, "max_duration_s", float(v))
+        if self.until_settled is True and self.reference_m is not None:
+            raise DesignError("Scenario.until_settled: expected a step reference, got an explicit "
+                              "reference_m")
+        for name in ("noise", "quantise", "command_dac", "until_settled"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise DesignError(f"Scenario.{name}: expected True or False, got {getattr(self, name)!r}")
 
+    @property
+    def longest_s(self) -> float:
+        """The longest the run can last [s]."""
+        if not self.until_settled:
+            return self.duration_s
+        return self.max_duration_s if self.max_duration_s is not None else max(40.0, self.duration_s)
+
     def n_samples(self, sample_time_s: float) -> int:
-        """Number of samples of the run at ``sample_time_s`` [s]."""
+        """Number of samples of the longest run at ``sample_time_s`` [s]."""
         if self.reference_m is not None:
             return int(self.reference_m.size)
-        return max(int(round(self.duration_s / sample_time_s)), 2)
+        return max(int(round(self.longest_s / sample_time_s)), 2)
 
     def reference(self, sample_time_s: float, initial_stroke_m: float) -> np.ndarray:
-        """The reference [m], shape (n,), on the sample grid."""
+        """The reference [m], shape (n,), on the sample grid of the longest run."""
         if self.reference_m is not None:
             want = int(round(self.duration_s / sample_time_s))
             if abs(self.reference_m.size - want) > 1:
@@ -218,6 +246,23 @@ class ClosedLoopResult:
         frame.attrs.update({k: v for k, v in self.settings.items() if not isinstance(v, dict)})
         return frame
 
+    def to_stand_data(self) -> StandData:
+        """The run as a stand-data record (data/README.md): what the stand would have
+        recorded (``command_V``, measured ``stroke_m``, ``pressure_1_Pa``, ``pressure_2_Pa``)
+        plus ``reference_m`` and the simulation's ``true_stroke_m``, so that every figure of
+        the run can be recomputed from the file."""
+        frame = pd.DataFrame({"time_s": self.time_s, "command_V": self.command_V,
+                              "pressure_1_Pa": self.measured[:, 1],
+                              "pressure_2_Pa": self.measured[:, 2],
+                              "stroke_m": self.measured[:, 0], "reference_m": self.reference_m,
+                              "true_stroke_m": self.stroke_m})
+        st = self.settings
+        meta = {"created_by": "tlw closed-loop runner", "plant": st.get("plant"),
+                "controller": st.get("controller", {}).get("controller"),
+                "step_time_s": st.get("step_time_s"), "seed": st.get("seed"),
+                "noise": st.get("noise"), "command_limit_V": st.get("command_limit_V")}
+        return StandData.from_frame(frame, {k: v for k, v in meta.items() if v is not None})
+
     def plot(self, label: str | None = None) -> Figure:
         """Position against reference, command and pressures (see :func:`plot_closed_loop`)."""
         return plot_closed_loop([self], [label] if label is not None else None)
@@ -260,6 +305,51 @@ def _linear_setup(design_model: DesignModel | None, dt: float, s0: float):
                                 rcond=None)[0]
             x0 = x0 + null @ z
     return a, b[:, 0], c[0], x0, design_model.operating_stroke_m
+
+
+@dataclass(frozen=True)
+class SettleRule:
+    """When a run with ``Scenario.until_settled`` stops: every ``check_every_s`` the last
+    ``hold_s`` of the true stroke is examined; the run is at rest when the stroke stays within
+    the band (2 % of the step, at least ``band_floor_m``) about the reference, its
+    peak-to-peak there is at most ``limit_cycle_pp_m`` and the means of the two halves of the
+    window differ by at most ``drift_m`` (a slow integral transient is still drifting; at
+    0.05 um per half second an exponential tail is within about one encoder count of its end
+    for time constants up to 5 s)."""
+
+    check_every_s: float = 0.25
+    hold_s: float = 1.0
+    settling_band: float = 0.02
+    band_floor_m: float = 1e-6
+    limit_cycle_pp_m: float = 10e-6
+    drift_m: float = 0.05e-6
+    diverged_factor: float = 3.0
+
+
+#: The stopping rule of runs that last until settled.
+SETTLE_RULE = SettleRule()
+
+
+def _stop_reason(stroke: np.ndarray, k: int, target: float, step: float, rule: SettleRule,
+                 s_range: tuple[float, float], n_hold: int) -> str | None:
+    """Why a run that lasts until settled can stop at sample k, or None."""
+    y = stroke[k]
+    if not math.isfinite(y):
+        return "diverged"
+    if y <= s_range[0] or y >= s_range[1]:
+        return "end stop"
+    if abs(target - y) > rule.diverged_factor * max(abs(step), 1e-3):
+        return "diverged"
+    if k + 1 < n_hold:
+        return None
+    w = stroke[k + 1 - n_hold:k + 1]
+    band = max(rule.settling_band * abs(step), rule.band_floor_m)
+    if np.max(np.abs(w - target)) > band or np.max(w) - np.min(w) > rule.limit_cycle_pp_m:
+        return None
+    half = n_hold // 2
+    if abs(float(np.mean(w[half:]) - np.mean(w[:half]))) > rule.drift_m:
+        return None
+    return "settled"
 
 
 def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scenario, *,
@@ -332,6 +422,16 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
     saturated = np.zeros(n, dtype=bool)
     if reset:
         controller.reset()
+    watch = bool(scenario.until_settled)
+    k_step = _first_index(scenario.step_time_s, dt)
+    step = float(r[-1] - r[max(k_step - 1, 0)])
+    rule = SETTLE_RULE
+    k_min = max(_first_index(scenario.duration_s, dt), k_step + 1)
+    check_every = max(int(round(rule.check_every_s / dt)), 1)
+    n_hold = max(int(round(rule.hold_s / dt)), 4)
+    s_range = (params.geometry.stroke_min_m, params.geometry.stroke_max_m)
+    stop_reason = failure = None
+    k = 0
     clock = time.perf_counter
     t_ctl = 0.0
     t_start = clock()
@@ -360,20 +460,31 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         saturated[k] = abs(u) >= sat_level
         if k == n - 1:
             break
+        if watch and k >= k_min and (k - k_step) % check_every == 0:
+            stop_reason = _stop_reason(stroke, k, r[-1], step, rule, s_range, n_hold)
+            if stop_reason:
+                break
         if plant == "nonlinear":
             if k == k_force:
                 pv = pv_after
             y, status = stepper(y, u, dt, pv, rtol)
-            if status != STATUS_OK:
-                raise DesignError(f"plant integration failed at sample {k} (t = {k * dt:.6g} s): "
-                                  f"step size underflow at rtol {rtol}")
+            if status != STATUS_OK or not np.all(np.isfinite(y)):
+                failure = (f"plant integration failed at sample {k} (t = {k * dt:.6g} s): "
+                           f"step size underflow at rtol {rtol}")
+                break
         else:
             x = a @ x + b * u
     elapsed = clock() - t_start
     settings = {**scenario.settings(), "initial_stroke_m": s0, "plant": plant,
                 "sample_time_s": dt, "rtol": rtol,
                 "command_limit_V": min(u_max, controller.command_limit_V),
-                "controller": controller.describe(), "elapsed_s": elapsed, "controller_s": t_ctl}
+                "controller": controller.describe(), "elapsed_s": elapsed, "controller_s": t_ctl,
+                "stroke_range_m": s_range, "stopped": stop_reason, "plant_failure": failure}
+    if k + 1 < n:                      # stopped early: keep what was run
+        keep = k + 1
+        r, stroke, measured, command = r[:keep], stroke[:keep], measured[:keep], command[:keep]
+        states, saturated = states[:keep], saturated[:keep]
+        n = keep
     return ClosedLoopResult(np.arange(n) * dt, r, stroke, measured, command, states, saturated,
                             settings)
 

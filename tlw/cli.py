@@ -105,12 +105,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("design", help="design controllers, run them on the nonlinear plant, sweep the load")
     p.add_argument("--controller", required=True, metavar="NAME",
-                   help="pi, pid, statefb, lqr, deadbeat, mpc, adaptive, fuzzy or all")
+                   help="pi, pid, statefb, lqr, deadbeat, mpc, adaptive, fuzzy, sequence, gainsched or all")
     p.add_argument("--model", metavar="FILE", help="identified model file (default: the plant's linearisation)")
     _add_params(p)
     p.add_argument("--sample-time", type=float, metavar="T", help="controller sample time [s] (default: the stand's)")
     p.add_argument("--out", default="design_out", metavar="DIR", help="output directory (default design_out)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--no-gate", dest="gate", action="store_false",
+                   help="exit 0 even when a design fails its verification (the verdicts are still printed)")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("report", help="robustness study and HTML report; exit 1 if the specification fails")
@@ -230,11 +232,13 @@ def _cmd_identify(args) -> None:
     _emit(args, summary, summary.pop("text"))
 
 
-def _cmd_design(args) -> None:
+def _cmd_design(args) -> int:
     from tlw.design_job import run_design
     summary = run_design(args.controller, model=args.model, params_file=args.params,
-                         sample_time_s=args.sample_time, out=Path(args.out), force=args.force)
+                         sample_time_s=args.sample_time, out=Path(args.out), force=args.force,
+                         gate=args.gate, progress=lambda text: print(text, file=sys.stderr, flush=True))
     _emit(args, summary, summary.pop("text"))
+    return 0 if summary["passed"] or not args.gate else 1
 
 
 def _cmd_report(args) -> int:

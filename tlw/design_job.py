@@ -20,6 +20,7 @@ from tlw.design.runner import plot_closed_loop
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
 from tlw.plant.plots import figure_png
+from tlw.plant.standdata import write_stand_csv
 
 __all__ = ["run_design"]
 
@@ -59,8 +60,23 @@ def _clean(obj):
     return obj
 
 
+def _fmt(value, scale=1.0, spec=".3f", none="-") -> str:
+    return none if value is None else format(scale * value, spec)
+
+
+def _nominal_line(name: str, ev) -> str:
+    m, v = ev.nominal_metrics, ev.nominal_verdict
+    verdict = "PASS" if ev.passed else "FAIL"
+    return (f"  {name:9s} {verdict}  nominal: {v.summary()}  (IAE {m['iae']:.3e} m s; "
+            f"{sum(~ev.mass_sweep['passed'].astype(bool))}/{len(ev.mass_sweep)} mass-sweep and "
+            f"{sum(~ev.force_sweep['passed'].astype(bool))}/{len(ev.force_sweep)} force runs failed)")
+
+
 def run_design(controller: str, *, model: str | None, params_file: str | None,
-               sample_time_s: float | None, out: Path, force: bool) -> dict:
+               sample_time_s: float | None, out: Path, force: bool, gate: bool = True,
+               progress=None) -> dict:
+    """Design, evaluate and write; ``summary["passed"]`` is False when a requested design
+    failed its verification (the CLI then exits 1 unless ``gate`` is False)."""
     names = list(CONTROLLER_NAMES) if controller == "all" else [controller]
     unknown = [n for n in names if n not in CONTROLLER_NAMES]
     if unknown:
@@ -70,20 +86,24 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     params = load_params(params_file)
     dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
           else design_model_from_plant(params, sample_time_s=sample_time_s))
-    targets = [out / f"{n}.json" for n in names] + [out / "design.json", out / "metrics.csv",
-                                                   out / "step_responses.png", out / "load_mass.png"]
+    targets = ([out / f"{n}.json" for n in names] + [out / f"{n}_nominal.csv" for n in names]
+               + [out / "design.json", out / "metrics.csv", out / "step_responses.png",
+                  out / "load_mass.png"])
     out.mkdir(parents=True, exist_ok=True)
     for t in targets:
         check_output_path(t, force=force)
     t0 = time.perf_counter()
-    evaluations, warnings = {}, []
+    evaluations, warnings, design_failures = {}, [], {}
     for name in names:
+        if progress:
+            progress(f"designing and verifying {name} ...")
         try:
             evaluations[name] = evaluate_controller(name, dm)
         except DesignError as exc:
             if controller != "all":
                 raise
-            warnings.append(str(exc))          # one design failing does not stop the others
+            design_failures[name] = str(exc)     # one design failing does not stop the others
+            warnings.append(f"{name}: design failed: {exc}")
     elapsed = time.perf_counter() - t0
     rows = []
     for name, ev in evaluations.items():
@@ -94,13 +114,20 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
             rows.append({"controller": name, "case": "external_force", **{k: r[k] for k in r.index if not k.endswith("_change_percent")}})
         warnings += list(ev.warnings)
     findings = paper_findings(evaluations) if controller == "all" else []
+    passed = not design_failures and all(ev.passed for ev in evaluations.values())
     summary = {"design_model": dm.source, "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
-               "controllers": {n: {"description": ev.description, "nominal": ev.nominal_metrics,
-                                   "margins": ev.margins,
+               "passed": passed, "gate": gate,
+               "controllers": {n: {"description": ev.description, "passed": ev.passed,
+                                   "failures": list(ev.failures),
+                                   "nominal": ev.nominal_metrics,
+                                   "nominal_verdict": ev.nominal_verdict.to_dict(),
+                                   "design_model_margins": ev.margins,
+                                   "plant_verification": ev.plant_verification,
                                    "mass_sweep": ev.mass_sweep.to_dict(orient="list"),
                                    "force_sweep": ev.force_sweep.to_dict(orient="list"),
                                    "timings_s": ev.timings_s}
                                for n, ev in evaluations.items()},
+               "design_failures": design_failures,
                "paper_findings": findings, "warnings": warnings}
     summary = _clean(summary)
     files = {}
@@ -115,18 +142,29 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations, "iae", "IAE [m s]"))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_group(files, force=force)
+    csvs = []
+    for name, ev in evaluations.items():
+        csvs.append(write_stand_csv(out / f"{name}_nominal.csv", ev.nominal.to_stand_data(),
+                                    force=force))
     lines = [f"designed from {dm.source}; sample time {dm.sample_time_s:g} s; {elapsed:.1f} s"]
     for name, ev in evaluations.items():
-        m = ev.nominal_metrics
-        spread = ev.mass_sweep["iae"]
-        lines.append(f"  {name:9s} offset {1e6 * m['abs_offset']:8.1f} um  overshoot {m['overshoot_pct']:6.2f} %  "
-                     f"settling {m['settling_time_s'] if m['settling_time_s'] is not None else float('nan'):6.3f} s  "
-                     f"IAE {m['iae']:.3e}  (mass sweep IAE {spread.min():.3e}..{spread.max():.3e})")
+        lines.append(_nominal_line(name, ev))
+        for f in ev.failures[:3]:
+            lines.append(f"      {f}")
+        if len(ev.failures) > 3:
+            lines.append(f"      ... and {len(ev.failures) - 3} more failures (design.json)")
+    for name, why in design_failures.items():
+        lines.append(f"  {name:9s} FAIL  design: {why}")
     for f in findings:
-        lines.append(f"  finding {f['claim']}: {'holds' if f['holds'] else 'does not hold'}")
+        verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
+        lines.append(f"  finding {f['claim']}: {verdict}")
     for w in warnings:
         lines.append(f"  warning: {w}")
+    if not passed:
+        failed = [n for n, ev in evaluations.items() if not ev.passed] + list(design_failures)
+        lines.append(f"verification FAILED for {', '.join(failed)}"
+                     + ("" if gate else " (gate off: exit 0)"))
     lines.append(f"written to {out}")
     summary["text"] = "\n".join(lines)
-    summary["files"] = [str(p) for p in files]
+    summary["files"] = [str(p) for p in files] + [str(p) for p in csvs]
     return summary
