@@ -260,7 +260,9 @@ class ClosedLoopResult:
         meta = {"created_by": "tlw closed-loop runner", "plant": st.get("plant"),
                 "controller": st.get("controller", {}).get("controller"),
                 "step_time_s": st.get("step_time_s"), "seed": st.get("seed"),
-                "noise": st.get("noise"), "command_limit_V": st.get("command_limit_V")}
+                "noise": st.get("noise"), "command_limit_V": st.get("command_limit_V"),
+                "stroke_range_m": list(st["stroke_range_m"]) if st.get("stroke_range_m") else None,
+                "stopped": st.get("stopped")}
         return StandData.from_frame(frame, {k: v for k, v in meta.items() if v is not None})
 
     def plot(self, label: str | None = None) -> Figure:

@@ -8,9 +8,10 @@ verdict says whether it has, and if not, how it failed, from the recorded trajec
 status        meaning
 ============= =====================================================================
 settled       within the settling band about the REFERENCE for the last ``hold_s``,
-              no oscillation above ``limit_cycle_pp_m`` in the tail
+              no oscillation above ``limit_cycle_pp_m`` there
 limit_cycle   the tail oscillates: peak-to-peak above ``limit_cycle_pp_m`` with at
-              least two periods in the tail window (amplitude and frequency given)
+              least two periods in the tail window, still swinging in its last third
+              (amplitude and frequency given)
 end_stop      the stroke reached an end of its range (penalty contact of the stops)
 diverged      non-finite values, or an error larger than ``diverged_factor`` steps
 not_settled   none of the above, still outside the band (or drifting) at the end
@@ -18,7 +19,8 @@ not_settled   none of the above, still outside the band (or drifting) at the end
 
 Beside the status: the fraction of the time the command sat at its limit, command chatter
 (sign changes per second of the command's large increments, ``|du| > chatter_step_fraction``
-of the limit: a command flipping between its limits counts, encoder-count dither does not),
+of the limit, 2 V on the 10 V valve: a command flipping between its limits counts; the
+dither of a few tenths of a volt across the dead-zone compensation at rest does not),
 the overshoot, rise and settling time against the reference (MATLAB's ``stepinfo(y, t,
 yfinal)`` with yfinal = the target), and the offset: the mean error over the hold window of a
 settled run. An offset smaller than the position measurement's resolution is flagged as such:
@@ -55,7 +57,9 @@ class VerdictSettings:
     band_floor_m : smallest band [m], so that a tiny step is not judged below the encoder's
         resolution (default 2 counts of the 0.5 um encoder)
     hold_s : how long the stroke must stay in the band at the end of the run [s]
-    tail_s : length of the tail window in which oscillation is measured [s]
+    tail_s, tail_fraction : the tail window in which oscillation and chatter are measured is
+        the longer of ``tail_s`` [s] and ``tail_fraction`` of the run after the step (a slow
+        stick-slip hunt of a 40 s run needs a long window to show two periods)
     limit_cycle_pp_m : peak-to-peak stroke in the tail above which a tail that oscillates is a
         limit cycle [m]
     chatter_step_fraction : a command increment counts for chatter above this fraction of the
@@ -70,8 +74,9 @@ class VerdictSettings:
     band_floor_m: float = 1e-6
     hold_s: float = 0.5
     tail_s: float = 1.0
+    tail_fraction: float = 0.25
     limit_cycle_pp_m: float = 10e-6
-    chatter_step_fraction: float = 0.05
+    chatter_step_fraction: float = 0.2
     chatter_max_per_s: float = 2.0
     diverged_factor: float = 3.0
     resolution_m: float = 0.5e-6
@@ -81,8 +86,9 @@ class VerdictSettings:
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DesignError(f"VerdictSettings.{f.name}: expected a positive number, got {v!r}")
-        if self.settling_band >= 1 or self.chatter_step_fraction >= 1:
-            raise DesignError("VerdictSettings: settling_band and chatter_step_fraction must be < 1")
+        if self.settling_band >= 1 or self.chatter_step_fraction >= 1 or self.tail_fraction > 1:
+            raise DesignError("VerdictSettings: settling_band, chatter_step_fraction and "
+                              "tail_fraction must be below 1")
 
     def band_m(self, step_m: float) -> float:
         """The settling band's half-width for a step of ``step_m`` [m]."""
@@ -148,7 +154,7 @@ class Verdict:
                     f"{self.overshoot_pct:.2f} %, offset {off}")
         elif self.status == "limit_cycle":
             text = (f"limit cycle {1e6 * self.tail_peak_to_peak_m:.1f} um peak-to-peak at "
-                    f"{self.tail_frequency_Hz:.2f} Hz")
+                    f"{self.tail_frequency_Hz:.3g} Hz")
         elif self.status == "end_stop":
             text = f"end stop reached (stroke {self.stroke_min_m:.4f}..{self.stroke_max_m:.4f} m)"
         elif self.status == "diverged":
@@ -204,6 +210,7 @@ def is_settled(t: np.ndarray, y: np.ndarray, target_m: float, band_m: float, hol
 
 def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
                  command_limit_V: float, stroke_range_m: tuple[float, float] | None = None,
+                 came_to_rest: bool = False,
                  settings: VerdictSettings = VerdictSettings()) -> Verdict:
     """The verdict on one run from its arrays (time-first, SI units).
 
@@ -216,6 +223,8 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
     step_time_s : time of the reference step [s]
     command_limit_V : the command's limit [V]
     stroke_range_m : (min, max) of the stroke's range [m]; the end stops are at its ends
+    came_to_rest : the run was stopped by the runner's rule (``Scenario.until_settled``): the
+        stroke was at rest at the end, so ringing earlier in the tail is not a limit cycle
     settings : :class:`VerdictSettings`
     """
     t = np.asarray(t, float)
@@ -254,7 +263,8 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
     sat = float(np.mean(np.abs(ua) >= command_limit_V * (1.0 - 1e-9)))
     chat_thr = s.chatter_step_fraction * command_limit_V
     chatter = _chatter(ua, duration, chat_thr)
-    kt = int(np.searchsorted(t, t[-1] - s.tail_s))
+    tail_s = max(s.tail_s, s.tail_fraction * duration)
+    kt = int(np.searchsorted(t, t[-1] - tail_s))
     kt = max(kt, k0)
     tail_chatter = _chatter(u[kt:], float(t[-1] - t[kt]), chat_thr)
     pp, freq = _oscillation(t[kt:], y[kt:])
@@ -265,14 +275,20 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
     m = step_metrics(t, y, r, u, step_time_s=float(t[k0]), settling_threshold=band / abs(step)
                      if step else s.settling_band, command_limit_V=command_limit_V)
     settled = is_settled(ta, ya, target, band, s.hold_s, s.limit_cycle_pp_m)
+    # An oscillation that persists to the end (the last third of the tail still swings) is a
+    # limit cycle even if the stroke happens to be in the band: a stick-slip hunt rests
+    # between its slips. Ringing that has died out is not.
+    k3 = kt + 2 * (n - kt) // 3
+    persists = not came_to_rest and freq is not None and pp > s.limit_cycle_pp_m and \
+        float(np.ptp(y[k3:])) > 0.5 * s.limit_cycle_pp_m
     if max_err > s.diverged_factor * max(abs(step), 1e-3):
         status = "diverged"
     elif contact:
         status = "end_stop"
+    elif persists:
+        status = "limit_cycle"
     elif settled:
         status = "settled"
-    elif pp > s.limit_cycle_pp_m and freq is not None:
-        status = "limit_cycle"
     else:
         status = "not_settled"
     offset = below = settling = None
@@ -288,8 +304,8 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
         failures.append(f"end stop: stroke {np.min(y):.4f}..{np.max(y):.4f} m reached the "
                         f"range {stroke_range_m[0]:.4f}..{stroke_range_m[1]:.4f} m")
     if status == "limit_cycle":
-        failures.append(f"limit cycle: {1e6 * pp:.1f} um peak-to-peak at {freq:.2f} Hz in the "
-                        f"last {s.tail_s:g} s")
+        failures.append(f"limit cycle: {1e6 * pp:.1f} um peak-to-peak at {freq:.3g} Hz in the "
+                        f"last {tail_s:.3g} s")
     if status == "not_settled":
         failures.append(f"not settled: outside +-{1e6 * band:.1f} um of the reference at the "
                         f"end of {duration:.3g} s")
@@ -322,4 +338,4 @@ def judge(result, settings: VerdictSettings = VerdictSettings()) -> Verdict:
                         step_time_s=float(st.get("step_time_s", 0.0)),
                         command_limit_V=float(st["command_limit_V"]),
                         stroke_range_m=tuple(rng) if rng is not None else None,
-                        settings=settings)
+                        came_to_rest=st.get("stopped") == "settled", settings=settings)

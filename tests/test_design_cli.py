@@ -6,6 +6,8 @@ import control
 import pytest
 
 from tlw.cli import main
+from tlw.design.verdict import STATUSES, judge_arrays
+from tlw.plant.standdata import read_stand_csv
 from tlw.identify.modelfile import save_model
 from tlw.identify.models import LinearModel
 
@@ -16,27 +18,56 @@ def run(capsys, *argv):
     return code, out, err
 
 
-def test_pi_design_outputs(capsys, tmp_path):
+def test_pi_design_outputs_verdicts_and_gate(capsys, tmp_path):
     code, out, err = run(capsys, "design", "--controller", "pi", "--out", tmp_path, "--json")
-    assert code == 0, err
     summary = json.loads(out)
     pi = summary["controllers"]["pi"]
-    assert pi["margins"]["phase_margin_deg"] == pytest.approx(60.0, abs=0.5)
+    # The gate: exit 1 exactly when a verification failed, and every failure is listed.
+    assert code == (0 if summary["passed"] else 1), err
+    assert pi["passed"] == (not pi["failures"])
+    assert pi["design_model_margins"]["phase_margin_deg"] == pytest.approx(60.0, abs=0.5)
     assert len(pi["mass_sweep"]["mass_factor"]) == 11
-    assert pi["nominal"]["overshoot_pct"] < 60
-    for name in ("pi.json", "design.json", "metrics.csv", "step_responses.png", "load_mass.png"):
+    assert pi["nominal_verdict"]["status"] in STATUSES
+    assert "designing and verifying pi" in err            # progress on stderr
+    for name in ("pi.json", "design.json", "metrics.csv", "step_responses.png", "load_mass.png",
+                 "pi_nominal.csv"):
         assert (tmp_path / name).stat().st_size > 0
+    # The nominal run as stand data: the verdict recomputed from the file is the one reported.
+    record = read_stand_csv(tmp_path / "pi_nominal.csv")
+    meta = record.metadata
+    again = judge_arrays(record["time_s"], record["reference_m"], record["true_stroke_m"],
+                         record["command_V"], step_time_s=meta["step_time_s"],
+                         command_limit_V=meta["command_limit_V"],
+                         stroke_range_m=tuple(meta["stroke_range_m"]),
+                         came_to_rest=meta.get("stopped") == "settled")
+    reported = pi["nominal_verdict"]
+    assert again.status == reported["status"]
+    for key in ("overshoot_pct", "settling_time_s", "offset_m", "tail_peak_to_peak_m"):
+        if reported[key] is None:
+            assert getattr(again, key) is None, key
+        else:   # the CSV holds every float bit-exactly
+            assert getattr(again, key) == pytest.approx(reported[key], rel=1e-12, abs=1e-15), key
     code, _, err = run(capsys, "design", "--controller", "pi", "--out", tmp_path)
     assert code == 2 and "--force" in err
 
 
-def test_design_from_a_model_file(capsys, tmp_path):
-    # A continuous integrator-plus-lag model of the axis, as tlw identify --model tf writes.
-    sys = control.tf([0.22], [0.05, 1.0, 0.0])
+def test_a_design_that_fails_on_the_plant_exits_1_unless_the_gate_is_off(capsys, tmp_path):
+    # A model with about a twentieth of the plant's gain: the PI tuned on it is some 20x too
+    # strong for the plant's lightly damped resonance. On its own model it looks fine; on the
+    # plant it must fail, say so and exit 1; with --no-gate the verdicts are printed, exit 0.
+    sys = control.tf([0.01], [0.05, 1.0, 0.0])
     path = save_model(tmp_path / "m.json", LinearModel("tf", sys, 0.001, ("command_V",), ("stroke_m",)))
-    code, out, err = run(capsys, "design", "--controller", "pi", "--model", path, "--out", tmp_path / "o", "--json")
-    assert code == 0, err
-    assert "m.json" in json.loads(out)["design_model"]
+    code, out, err = run(capsys, "design", "--controller", "pi", "--model", path, "--out",
+                         tmp_path / "o", "--json")
+    summary = json.loads(out)
+    assert "m.json" in summary["design_model"]
+    assert code == 1 and not summary["passed"], err
+    pi = summary["controllers"]["pi"]
+    assert pi["design_model_margins"]["closed_loop_stable"]
+    assert pi["nominal_verdict"]["status"] in ("limit_cycle", "diverged", "end_stop")
+    code, out, _ = run(capsys, "design", "--controller", "pi", "--model", path, "--out",
+                       tmp_path / "o", "--force", "--no-gate")
+    assert code == 0 and "FAIL" in out and "(gate off: exit 0)" in out
 
 
 @pytest.mark.parametrize("argv, message", [
