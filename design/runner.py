@@ -38,6 +38,7 @@ from matplotlib.figure import Figure
 from tlw.design.base import MEASURED, Controller, DesignError
 from tlw.design.metrics import StepMetrics, step_metrics
 from tlw.design.plant_model import DesignModel
+from tlw.design.stepplots import plot_closed_loop
 from tlw.plant.integrate import STATUS_OK, make_stepper
 from tlw.plant.layout import P_F_EXT, STATE_NAMES, pack
 from tlw.plant.operating import steady_state
@@ -489,44 +490,3 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         n = keep
     return ClosedLoopResult(np.arange(n) * dt, r, stroke, measured, command, states, saturated,
                             settings)
-
-
-def plot_closed_loop(results: ClosedLoopResult | Sequence[ClosedLoopResult],
-                     labels: Sequence[str] | None = None) -> Figure:
-    """Stroke against reference, command and chamber pressures of one or more runs.
-
-    Object-oriented matplotlib (no pyplot state); save with ``fig.savefig``.
-    """
-    if isinstance(results, ClosedLoopResult):
-        results = [results]
-    results = list(results)
-    if not results:
-        raise DesignError("results: expected at least one ClosedLoopResult")
-    if labels is None:
-        labels = [f"run {i}" if len(results) > 1 else "" for i in range(len(results))]
-    if len(labels) != len(results):
-        raise DesignError(f"labels: expected {len(results)} labels, got {len(labels)}")
-    fig = Figure(figsize=(8.0, 7.5), layout="constrained")
-    ax_s, ax_u, ax_p = fig.subplots(3, 1, sharex=True)
-    for i, (res, lab) in enumerate(zip(results, labels)):
-        color = f"C{i}"
-        ax_s.plot(res.time_s, res.stroke_m, color=color, lw=1.0, label=lab or "stroke")
-        ax_s.plot(res.time_s, res.reference_m, color=color, lw=0.8, ls="--",
-                  label=("reference" if i == 0 else None))
-        ax_u.step(res.time_s, res.command_V, where="post", color=color, lw=0.8, label=lab or None)
-        p = res.pressures_Pa / 1e6
-        ax_p.plot(res.time_s, p[:, 0], color=color, lw=0.8, label=f"p1 {lab}".strip())
-        ax_p.plot(res.time_s, p[:, 1], color=color, lw=0.8, ls=":", label=f"p2 {lab}".strip())
-    limit = results[0].settings.get("command_limit_V")
-    if limit:
-        for sign in (1, -1):
-            ax_u.axhline(sign * limit, color="k", lw=0.6, ls="--")
-    ax_s.set_ylabel("stroke S_AB [m]")
-    ax_u.set_ylabel("command [V]")
-    ax_p.set_ylabel("pressure [MPa]")
-    ax_p.set_xlabel("time t [s]")
-    for ax in (ax_s, ax_u, ax_p):
-        ax.grid(True, alpha=0.3)
-    ax_s.legend(loc="best", fontsize="small")
-    ax_p.legend(loc="best", fontsize="small", ncol=2)
-    return fig

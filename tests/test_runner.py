@@ -152,7 +152,12 @@ def test_result_is_read_only_and_exports(params):
     assert "state_pressure_1_Pa" in frame and len(frame) == 300
     assert frame.attrs["plant"] == "nonlinear" and res.settings["controller"]["controller"] == "P"
     fig = plot_closed_loop([res, res], ["a", "b"])
-    assert len(fig.axes) == 3 and len(fig.axes[0].lines) == 4
+    # One panel per quantity (stroke, command, p1, p2), named with its unit; the shared
+    # reference is drawn once.
+    assert len(fig.axes) == 4 and len(fig.axes[0].lines) == 3
+    assert [ax.get_ylabel().split("[")[-1] for ax in fig.axes] == ["mm]", "V]", "MPa]", "MPa]"]
+    with pytest.raises(DesignError, match="at most 5 runs"):
+        plot_closed_loop([res] * 6)
     buf = io.BytesIO()
     res.plot("run").savefig(buf, format="png")
     assert buf.getvalue()[:4] == b"\x89PNG"

@@ -16,7 +16,7 @@ from tlw.design.base import DesignError
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.evaluate import evaluate_controller, paper_findings
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
-from tlw.design.runner import plot_closed_loop
+from tlw.design.stepplots import plot_closed_loop, plot_step_overview
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
 from tlw.plant.plots import figure_png
@@ -25,15 +25,30 @@ from tlw.plant.standdata import write_stand_csv
 __all__ = ["run_design"]
 
 
-def _plot_sweep(evaluations, key: str, label: str) -> Figure:
-    fig = Figure(figsize=(7.0, 4.0), layout="constrained")
-    ax = fig.subplots()
-    for name, ev in evaluations.items():
-        ax.plot(ev.mass_sweep["mass_factor"], ev.mass_sweep[key], "o-", label=name)
-    ax.set_xlabel("inflated mass / nominal [-]")
-    ax.set_ylabel(label)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", ncol=2)
+def _plot_sweep(evaluations) -> Figure:
+    """IAE and overshoot against the load-mass factor, at most five controllers to a panel;
+    a run that failed its verdict is marked with a cross."""
+    names = list(evaluations)
+    groups = [names[k:k + 5] for k in range(0, len(names), 5)]
+    fig = Figure(figsize=(10.0, 3.4 * len(groups)), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(groups), 2, squeeze=False))
+    for row, group in zip(axes, groups):
+        for i, name in enumerate(group):
+            sweep = evaluations[name].mass_sweep
+            failed = ~sweep["passed"].astype(bool).to_numpy()
+            x = sweep["mass_factor"].to_numpy(float)
+            for ax, key in zip(row, ("iae", "overshoot_pct")):
+                y = pd.to_numeric(sweep[key], errors="coerce").to_numpy(float)
+                ax.plot(x, y, "o-", color=f"C{i}", ms=3, lw=1.0, label=name)
+                if failed.any():
+                    ax.plot(x[failed], y[failed], "x", color="red", ms=8, mew=1.5,
+                            label="failed run" if i == 0 else None)
+        row[0].set_ylabel("IAE [m s]")
+        row[1].set_ylabel("overshoot of the reference [%]")
+        for ax in row:
+            ax.set_xlabel("inflated mass / nominal [-]")
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize="x-small")
     return fig
 
 
@@ -87,6 +102,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
           else design_model_from_plant(params, sample_time_s=sample_time_s))
     targets = ([out / f"{n}.json" for n in names] + [out / f"{n}_nominal.csv" for n in names]
+               + [out / f"{n}_nominal.png" for n in names]
                + [out / "design.json", out / "metrics.csv", out / "step_responses.png",
                   out / "load_mass.png"])
     out.mkdir(parents=True, exist_ok=True)
@@ -137,9 +153,15 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     files[out / "design.json"] = json.dumps(summary, indent=1) + "\n"
     files[out / "metrics.csv"] = _csv(pd.DataFrame(rows))
     if evaluations:
-        results = [ev.nominal for ev in evaluations.values()]
-        files[out / "step_responses.png"] = figure_png(plot_closed_loop(results, list(evaluations)))
-        files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations, "iae", "IAE [m s]"))
+        short = {n: ev.nominal_verdict.status.replace("_", " ") for n, ev in evaluations.items()}
+        files[out / "step_responses.png"] = figure_png(plot_step_overview(
+            {n: ev.nominal for n, ev in evaluations.items()}, verdicts=short))
+        files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations))
+        for name, ev in evaluations.items():
+            worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae)
+            files[out / f"{name}_nominal.png"] = figure_png(plot_closed_loop(
+                [ev.nominal, worst[1]], ["nominal", f"mass x{worst[0]:g} (largest IAE)"],
+                title=f"{name}: {ev.nominal_verdict.summary()}"))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_group(files, force=force)
     csvs = []

@@ -1,0 +1,134 @@
+"""Closed-loop step responses drawn to be read: one panel per quantity, the reference drawn,
+a handful of labelled traces per panel, axes named with quantity and unit.
+
+Object-oriented matplotlib (no pyplot state); save with ``fig.savefig`` or
+:func:`tlw.plant.plots.figure_png`. The functions take closed-loop results
+(:class:`tlw.design.runner.ClosedLoopResult`: ``time_s``, ``reference_m``, ``stroke_m``,
+``command_V``, ``pressures_Pa``, ``settings``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from tlw.design.base import DesignError
+
+__all__ = ["MAX_TRACES", "plot_closed_loop", "plot_step_overview"]
+
+#: At most this many runs share a panel; more are split over panels.
+MAX_TRACES = 5
+
+
+def _check(results, labels):
+    results = list(results)
+    if not results:
+        raise DesignError("results: expected at least one closed-loop result")
+    if labels is None:
+        labels = [f"run {i}" if len(results) > 1 else "" for i in range(len(results))]
+    labels = list(labels)
+    if len(labels) != len(results):
+        raise DesignError(f"labels: expected {len(results)} labels, got {len(labels)}")
+    return results, labels
+
+
+def _origin(res) -> float:
+    """The stroke the run started from [m]: deviations are drawn from it."""
+    return float(res.stroke_m[0])
+
+
+def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
+                     title: str | None = None, t_max_s: float | None = None) -> Figure:
+    """Stroke change and reference, command and the two chamber pressures of up to
+    :data:`MAX_TRACES` runs, one panel each, against time from the start of the run.
+
+    The stroke is drawn as its change from the starting stroke, in mm (a 10 mm step on a
+    2 m stroke is invisible otherwise); the reference likewise, dashed. ``t_max_s`` [s]
+    limits the time axis (default: the longest run).
+    """
+    if hasattr(results, "time_s"):
+        results = [results]
+    results, labels = _check(results, labels)
+    if len(results) > MAX_TRACES:
+        raise DesignError(f"results: expected at most {MAX_TRACES} runs in one figure (one "
+                          f"panel per quantity stays readable), got {len(results)}; use "
+                          f"plot_step_overview")
+    fig = Figure(figsize=(8.0, 8.5), layout="constrained")
+    ax_s, ax_u, ax_p1, ax_p2 = fig.subplots(4, 1, sharex=True)
+    drawn_refs: list[np.ndarray] = []
+    for i, (res, lab) in enumerate(zip(results, labels)):
+        color = f"C{i}"
+        s0 = _origin(res)
+        ref = 1e3 * (np.asarray(res.reference_m) - s0)
+        if not any(r.shape == ref.shape and np.allclose(r, ref) for r in drawn_refs):
+            ax_s.plot(res.time_s, ref, color="k", lw=0.9, ls="--",
+                      label="reference" if not drawn_refs else None)
+            drawn_refs.append(ref)
+        ax_s.plot(res.time_s, 1e3 * (res.stroke_m - s0), color=color, lw=1.1, label=lab or "stroke")
+        ax_u.step(res.time_s, res.command_V, where="post", color=color, lw=0.8, label=lab or None)
+        p = np.asarray(res.pressures_Pa) / 1e6
+        ax_p1.plot(res.time_s, p[:, 0], color=color, lw=0.8, label=lab or None)
+        ax_p2.plot(res.time_s, p[:, 1], color=color, lw=0.8, label=lab or None)
+    limit = results[0].settings.get("command_limit_V")
+    if limit:
+        for sign in (1, -1):
+            ax_u.axhline(sign * limit, color="k", lw=0.6, ls=":")
+    ax_s.set_ylabel("stroke change\nS_AB - S_AB(0) [mm]")
+    ax_u.set_ylabel("valve command u [V]")
+    ax_p1.set_ylabel("piston-side\npressure p1 [MPa]")
+    ax_p2.set_ylabel("rod-side\npressure p2 [MPa]")
+    ax_p2.set_xlabel("time t [s]")
+    t_end = max(float(r.time_s[-1]) for r in results) if t_max_s is None else float(t_max_s)
+    for ax in (ax_s, ax_u, ax_p1, ax_p2):
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(0.0, t_end)
+        ax.tick_params(labelbottom=True)
+    ax_s.legend(loc="best", fontsize="small")
+    if any(labels):
+        ax_u.legend(loc="best", fontsize="small")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    return fig
+
+
+def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
+                       verdicts: Mapping[str, str] | None = None) -> Figure:
+    """The stroke change of many controllers' runs against the reference, at most four to a
+    panel; ``verdicts`` (name -> short text) are added to the legend labels.
+
+    ``t_max_s`` [s] limits the time axis to the transient (a run that lasts until settled may
+    be 40 s long; its tail is in its verdict).
+    """
+    names = list(results)
+    if not names:
+        raise DesignError("results: expected at least one closed-loop result")
+    per = 4
+    n_panels = math.ceil(len(names) / per)
+    cols = 1 if n_panels == 1 else 2
+    rows = math.ceil(n_panels / cols)
+    fig = Figure(figsize=(6.0 * cols, 3.2 * rows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for j, ax in enumerate(axes):
+        group = names[j * per:(j + 1) * per]
+        if not group:
+            ax.set_visible(False)
+            continue
+        first = results[group[0]]
+        s0 = _origin(first)
+        ax.plot(first.time_s, 1e3 * (np.asarray(first.reference_m) - s0), color="k", lw=0.9,
+                ls="--", label="reference")
+        for i, name in enumerate(group):
+            res = results[name]
+            k = np.asarray(res.time_s) <= t_max_s
+            label = name if not verdicts else f"{name}: {verdicts.get(name, '')}"
+            ax.plot(np.asarray(res.time_s)[k], 1e3 * (np.asarray(res.stroke_m)[k] - _origin(res)),
+                    color=f"C{i}", lw=1.0, label=label)
+        ax.set_xlim(0.0, t_max_s)
+        ax.set_xlabel("time t [s]")
+        ax.set_ylabel("stroke change S_AB - S_AB(0) [mm]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="x-small")
+    return fig
