@@ -28,7 +28,7 @@ from .sweeps import load_mass_variants
 from .verdict import Verdict, judge
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
-           "controller_margins", "run_row", "judged_run", "relative_spread",
+           "controller_margins", "run_row", "judged_run", "relative_spread", "warm_start_sweep",
            "MASS_FACTORS", "FORCES_N"]
 
 #: The nominal task: a 10 mm step from mid-stroke at 0.2 s at the stand's rate, with the
@@ -169,6 +169,24 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
                                 tuple(mass_results), verdict, tuple(failures))
 
 
+def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
+                     mass_factors: Sequence[float] = MASS_FACTORS) -> pd.DataFrame:
+    """An adaptive controller over the mass sweep from a WARM start: at each mass it first
+    runs the step once to learn, then ``restart()`` (histories cleared, estimate kept) and the
+    judged run. The evaluation's own sweep is the cold start (reset before each run)."""
+    controller = build_controller(name, dm)
+    if not hasattr(controller, "restart"):
+        raise DesignError(f"{name}: expected an adaptive controller with restart(), got "
+                          f"{type(controller).__name__}")
+    rows = []
+    for factor, variant in load_mass_variants(dm.params, mass_factors):
+        run_closed_loop(controller, variant, scenario)          # learning run (reset first)
+        controller.restart()
+        res = run_closed_loop(controller, variant, scenario, reset=False)
+        rows.append({"mass_factor": float(factor), **run_row(res, judge(res))})
+    return pd.DataFrame(rows)
+
+
 def relative_spread(frame: pd.DataFrame, key: str, nominal: float | None) -> float | None:
     """(max - min) / |nominal| of a metric over a sweep; None if any run lacks the figure
     (a run that did not settle has no settling time: the sweep is not comparable) or the
@@ -188,13 +206,16 @@ def _offset_class(ev: ControllerEvaluation) -> float | None:
 
 
 def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
-                   resolution_m: float = 0.5e-6) -> list[dict[str, Any]]:
+                   resolution_m: float = 0.5e-6,
+                   adaptive_warm: pd.DataFrame | None = None) -> list[dict[str, Any]]:
     """The paper's four findings (Sec. 4), each judged on the verdicts and figures here.
 
     ``holds`` is True, False, or None where the runs cannot decide (for example every
     offset below the encoder's resolution). Offsets are steady-state offsets of settled
     runs; sensitivity is the relative spread (max - min) / nominal of a metric over the
     0.5x-2x load-mass sweep, computed only when every run of the sweep settled.
+    ``adaptive_warm`` (:func:`warm_start_sweep`) adds the adaptive controller's warm start
+    to finding (b) beside its cold start.
     """
     ev = evaluations
     out = []
@@ -226,10 +247,20 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
     worst_iae = {n: float(np.nanmax(pd.to_numeric(e.mass_sweep["iae"]))) for n, e in ev.items()}
     if "adaptive" in ev and "pi" in ev:
         holds = failed["adaptive"] <= failed["pi"] and worst_iae["adaptive"] <= worst_iae["pi"]
+        evidence = {"failed_runs_over_mass_sweep": failed,
+                    "worst_iae_over_mass_sweep_m_s": worst_iae,
+                    "relative_spread_over_mass_sweep": sweep}
+        how = "failed runs and worst IAE over the 0.5x-2x mass sweep, against fixed PI; cold start"
+        if adaptive_warm is not None:
+            warm_failed = int((~adaptive_warm["passed"].astype(bool)).sum())
+            warm_iae = float(np.nanmax(pd.to_numeric(adaptive_warm["iae"])))
+            evidence["adaptive_warm_start"] = {"failed_runs": warm_failed, "worst_iae_m_s": warm_iae}
+            holds_warm = warm_failed <= failed["pi"] and warm_iae <= worst_iae["pi"]
+            evidence["holds_cold"], evidence["holds_warm"] = bool(holds), bool(holds_warm)
+            holds = holds and holds_warm
+            how += " and warm start (learned on one run at each mass); holds if both do"
         add("(b) adaptive control keeps good quality under considerable parameter changes",
-            holds, "failed runs and worst IAE over the 0.5x-2x mass sweep, against fixed PI",
-            {"failed_runs_over_mass_sweep": failed, "worst_iae_over_mass_sweep_m_s": worst_iae,
-             "relative_spread_over_mass_sweep": sweep})
+            holds, how, evidence)
     if "fuzzy" in ev:
         f = offsets["fuzzy"]
         ranked = sorted(settled, key=settled.get)

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from tlw.design.base import DesignError
 from tlw.design.catalogue import CONTROLLER_NAMES
-from tlw.design.evaluate import evaluate_controller, paper_findings
+from tlw.design.evaluate import evaluate_controller, paper_findings, warm_start_sweep
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
 from tlw.plant.atomic import atomic_write_group, check_output_path
@@ -129,7 +129,14 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         for _, r in ev.force_sweep.iterrows():
             rows.append({"controller": name, "case": "external_force", **{k: r[k] for k in r.index if not k.endswith("_change_percent")}})
         warnings += list(ev.warnings)
-    findings = paper_findings(evaluations) if controller == "all" else []
+    findings = []
+    if controller == "all":
+        warm = None
+        if "adaptive" in evaluations:
+            if progress:
+                progress("adaptive controller from a warm start over the mass sweep ...")
+            warm = warm_start_sweep("adaptive", dm)
+        findings = paper_findings(evaluations, adaptive_warm=warm)
     passed = not design_failures and all(ev.passed for ev in evaluations.values())
     summary = {"design_model": dm.source, "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
                "passed": passed, "gate": gate,
