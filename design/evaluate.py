@@ -3,7 +3,8 @@
 For each controller: design from the :class:`DesignModel` (nominal plant), run the nominal
 step scenario on the nonlinear plant with the stand's measurement chain until the stroke has
 come to rest (or 40 s), then the same controller unchanged over the load-mass sweep (0.5x to
-2x the inflated mass, 11 points) and static external forces; every run is judged from its
+2x the inflated mass, 11 points), static external forces and force steps after the
+reference step; every run is judged from its
 trajectory (:mod:`tlw.design.verdict`: settled, limit cycle, end stop, diverged, not
 settled, chatter), and a design passes only when every run does. The figures are against the
 reference; the design model's margins sit beside the plant verification. Then the paper's
@@ -13,7 +14,7 @@ four findings (Sec. 4) are checked against the verdicts and figures.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -29,7 +30,7 @@ from .verdict import Verdict, judge
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
            "controller_margins", "run_row", "judged_run", "relative_spread", "warm_start_sweep",
-           "MASS_FACTORS", "FORCES_N"]
+           "MASS_FACTORS", "FORCES_N", "DISTURBANCES_N", "DISTURBANCE_TIME_S"]
 
 #: The nominal task: a 10 mm step from mid-stroke at 0.2 s at the stand's rate, with the
 #: stand's noise and quantisation, run until the stroke has come to rest at the reference (at
@@ -37,7 +38,12 @@ __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "p
 DEFAULT_SCENARIO = Scenario(duration_s=2.0, step_m=STEP_M, step_time_s=0.2, noise=True, seed=0,
                             until_settled=True, max_duration_s=40.0)
 MASS_FACTORS = tuple(np.round(np.linspace(0.5, 2.0, 11), 10))
-FORCES_N = (-2000.0, -1000.0, 1000.0, 2000.0)
+#: Static external rod forces [N] (each run starts from the holding state under its force).
+FORCES_N = (-2000.0, 2000.0)
+#: Force disturbances [N]: a step of the external force at DISTURBANCE_TIME_S, after the
+#: reference step, that the loop must reject.
+DISTURBANCES_N = (-1000.0, 1000.0)
+DISTURBANCE_TIME_S = 1.5
 _METRICS = ("abs_offset", "overshoot_pct", "rise_time_s", "settling_time_s", "iae", "itae",
             "control_energy_V2_s", "saturation_time_s")
 
@@ -132,7 +138,8 @@ def _jsonable(d: dict) -> dict:
 
 def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
                         mass_factors: Sequence[float] = MASS_FACTORS,
-                        forces_N: Sequence[float] = FORCES_N) -> ControllerEvaluation:
+                        forces_N: Sequence[float] = FORCES_N,
+                        disturbances_N: Sequence[float] = DISTURBANCES_N) -> ControllerEvaluation:
     """Design ``name`` from ``dm`` and evaluate it (see the module docstring)."""
     t0 = time.perf_counter()
     controller = build_controller(name, dm)
@@ -151,8 +158,15 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
     force_rows = []
     for value in forces_N:
         res, v = judged_run(controller, dm.params.with_load(external_force_N=float(value)), scenario)
-        force_rows.append({"external_force_N": float(value), **run_row(res, v)})
+        force_rows.append({"external_force_N": float(value), "kind": "static", **run_row(res, v)})
         failures += [f"force {value:+g} N: {f}" for f in v.failures]
+    disturbed = replace(scenario, force_step_time_s=DISTURBANCE_TIME_S,
+                        duration_s=max(scenario.duration_s, DISTURBANCE_TIME_S + 1.0))
+    for value in disturbances_N:
+        res, v = judged_run(controller, dm.params, replace(disturbed, force_step_N=float(value)))
+        force_rows.append({"external_force_N": float(value),
+                           "kind": f"step at {DISTURBANCE_TIME_S:g} s", **run_row(res, v)})
+        failures += [f"force step {value:+g} N at {DISTURBANCE_TIME_S:g} s: {f}" for f in v.failures]
     force = pd.DataFrame(force_rows)
     for frame in (mass, force):
         for key in ("overshoot_pct", "settling_time_s", "iae", "abs_offset"):
