@@ -4,7 +4,7 @@
     python benchmarks/run.py --only simulate
 
 Each line has the figure, the peer's figure measured in the same run, their ratio, and the
-target from the issue. Times are wall-clock seconds, best of several repetitions (after a
+target. Times are wall-clock seconds, best of several repetitions (after a
 warm-up run that loads the compiled code); single-run benchmarks pin numba to one thread.
 """
 

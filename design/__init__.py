@@ -1,1 +1,1 @@
-"""Controller design layer (issue 4)."""
+"""Controller design layer: from models to controllers verified on the nonlinear plant."""

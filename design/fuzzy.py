@@ -1,4 +1,4 @@
-"""A PD-type fuzzy controller of the stroke, as the seed paper compared (Sec. 4).
+"""A PD-type fuzzy controller of the stroke, as the paper compared (Sec. 4).
 
 Inputs: the error ``e = r - y`` [m] and its rate ``de`` [m/s], normalised by ``error_scale_m``
 and ``rate_scale_m_per_s`` and clipped to [-1, 1]; output: a command normalised by

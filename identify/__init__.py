@@ -1,1 +1,1 @@
-"""Identification layer (issue 3)."""
+"""Identification layer: from stand data to linear and physical models."""

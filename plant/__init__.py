@@ -1,4 +1,4 @@
-"""The plant of the seed paper: parameters, kinematics (eqs 1-22), electrohydraulic dynamics
+"""The plant of the paper: parameters, kinematics (eqs 1-22), electrohydraulic dynamics
 (eqs 23-32), excitation signals, the stand's measurement chain and stand-data files."""
 
 from .errors import ParameterError, SignalError, StandDataError

@@ -1,4 +1,4 @@
-"""Fig. 3 of the seed paper: radius, speed and acceleration of the end point D against alpha1.
+"""Fig. 3 of the paper: radius, speed and acceleration of the end point D against alpha1.
 
 The paper's parameters are ``l_AC = 4 m``, ``tau = 70 deg``, ``Delta S = 1.2 m``,
 ``l_CB = 3 m``, ``l_CD = 5 m``, ``A_1 = 1.14e-3 m^2``, ``Q_1 = 0.33e-3 m^3/s``, ``t = 10 s``;
@@ -173,7 +173,7 @@ def plot_fig3(table: pd.DataFrame) -> Figure:
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="best", fontsize="small")
     axes[-1].set_xlabel(r"cylinder angle $\alpha_1$ [deg]")
-    title = "End point D (seed paper, Fig. 3)"
+    title = "End point D (Fig. 3 of the paper)"
     if "traverse_time_s" in table.attrs:
         title += f": stroke traversed in {table.attrs['traverse_time_s']:.2f} s"
     fig.suptitle(title)

@@ -1,4 +1,4 @@
-"""Kinematics of the planar two-link manipulator, seed paper Section 2 (eqs 1-22).
+"""Kinematics of the planar two-link manipulator, the paper Section 2 (eqs 1-22).
 
 Frame ``Axy`` with the origin at the cylinder's base joint A. Link AC is fixed at the angle
 ``tau`` (eqs 2-3); the cylinder AB of length ``S = S_AB`` points along ``alpha1``; link CD

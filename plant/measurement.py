@@ -2,7 +2,7 @@
 
 What the stand records of a true (simulated) signal: pressures, force and position carry
 Gaussian white noise with the sigma of :class:`~tlw.plant.params.Stand`; positions are then
-rounded to the quantum of the photo-optical converter (0.5 um in the seed paper), pressures
+rounded to the quantum of the photo-optical converter (0.5 um in the paper), pressures
 and force to the recorded resolution of their ADC channels; the command and the time pass
 unchanged. The valve command itself goes out through a DAC,
 :func:`quantise_command`: saturated to the command range, then rounded to the DAC step.
@@ -142,7 +142,7 @@ def _stream(seed: int, name: str) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class MeasurementChain:
-    """Noise and quantisation of the stand's sensors (Sec. 4, Fig. 7 of the seed paper).
+    """Noise and quantisation of the stand's sensors (Sec. 4, Fig. 7 of the paper).
 
     Build with :meth:`from_stand`. The chain knows these channels by name, each an array of
     shape ``(n,)`` over the same n samples:

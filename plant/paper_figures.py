@@ -1,4 +1,4 @@
-"""Figs. 5 and 6 of the seed paper: the response to a step of the valve voltage.
+"""Figs. 5 and 6 of the paper: the response to a step of the valve voltage.
 
 Fig. 5 shows the chamber pressure p_1 and the piston velocity v_s, Fig. 6 the end point's
 velocity v_D and placement x_D, for the parameter values listed in Section 3 (the default

@@ -1,6 +1,6 @@
 """The plant's parameter set: typed, validated, immutable, loaded from TOML with units.
 
-The default set is the seed paper's manipulator (``paper.toml`` beside this module); every
+The default set is the paper's manipulator (``paper.toml`` beside this module); every
 key carries its SI unit as a suffix and every value not printed in the paper says where it
 comes from. Loading checks that each section has exactly the expected keys and that the set is
 physically possible; an impossible set raises :class:`ParameterError` naming the key.

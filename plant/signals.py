@@ -1,6 +1,6 @@
 """Excitation signals for the stand: step, multisine, PRBS and APRBS valve commands.
 
-The seed paper identified the plant with a step, a combination of harmonic signals
+The paper identified the plant with a step, a combination of harmonic signals
 (multisine), random binary signals of constant amplitude (PRBS) and of variable amplitude
 (APRBS), each fed to the valve amplifier as a voltage command. Every generator returns an
 :class:`Excitation`: read-only ``time_s`` and ``command_V`` arrays of shape ``(n,)`` on the grid

@@ -137,7 +137,7 @@ def test_fallback_rst_places_the_target_poles_on_the_design_model():
     assert np.sum(np.abs(s + 8.0) < 1e-3) == 2 and np.sum(np.abs(s + 24.0) < 1e-3) == 2
     res = s[np.abs(s.imag) > 1.0]
     np.testing.assert_allclose(-res.real / np.abs(res), 0.15, rtol=1e-9)
-    # The design model's resonance is 26.07 rad/s (brief), its ARX(3,3) fit's within 1 %.
+    # The design model's resonance is 26.07 rad/s (the linearisation's), its ARX(3,3) fit's within 1 %.
     np.testing.assert_allclose(wn[np.abs(s.imag) > 1.0], 26.07, rtol=1e-2)
     # T(1) = S(1): unit static gain from the reference (R(1) = 0).
     np.testing.assert_allclose(T.sum(), S.sum(), rtol=1e-9)

@@ -238,7 +238,7 @@ def test_arx_on_the_simulated_plant():
     model = ARX(4, (4, 1), (1, 1)).fit(est).model_
     c = compare(model, val)
     print(f"plant ARX(4,4,1)+offset at 50 Hz: validation {c.summary()}")
-    # measured 98.6 %; the brief asks > 90 % (the plant is nonlinear: dead zone, asymmetric areas)
+    # measured 98.6 %; the floor is 90 % (the plant is nonlinear: dead zone, asymmetric areas)
     assert c.fit_percent[0] > 90.0
     poles = np.linalg.eigvals(model.state_space()[0])
     assert np.min(np.abs(poles - 1.0)) < 0.01                 # the integrator is found near z = 1

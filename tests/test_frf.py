@@ -141,7 +141,7 @@ def test_fit_recovers_a_continuous_second_order_system(integrator):
     frf = estimate_frf(Experiment.from_arrays(exc.command_V, y, DT), frequencies_Hz=exc)
     fit = FRFFit(3 if integrator else 2, 0, integrator=integrator).fit(frf)
     wn, zeta, gain = _wn_zeta_gain(fit.model_.sys, integrator)
-    # The brief's bound is 1 %; the ZOH-corrected fit to a sampled plant is within 0.1 %
+    # The floor is 1 %; the ZOH-corrected fit to a sampled plant is within 0.1 %
     # (measured; the rest is aliasing, neglected by the ZOH correction).
     assert wn == pytest.approx(WN, rel=0.01)
     assert zeta == pytest.approx(ZETA, rel=0.01)

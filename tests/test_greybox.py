@@ -70,7 +70,7 @@ def _errors(fit):
 
 def test_recovers_truth_without_noise(clean_fit):
     errors = _errors(clean_fit)
-    # The floor is 0.1 %; the model is exact and the fit reaches the simulator's
+    # The floor is 0.1 %; the model is exact and the fit reaches the simulator's
     # precision (measured: |error| <= 1e-12 relative for all nine).
     assert max(abs(e) for e in errors.values()) < 1e-3, errors
     assert clean_fit.converged_ and clean_fit.warnings_ == []
@@ -80,7 +80,7 @@ def test_recovers_truth_without_noise(clean_fit):
 
 def test_recovers_truth_with_stand_noise(noisy_fit):
     errors = _errors(noisy_fit)
-    # The floor is 2 % (measured: |error| <= 0.0008 %, std errors 0.00007-0.0016 %).
+    # The floor is 2 % (measured: |error| <= 0.0008 %, std errors 0.00007-0.0016 %).
     assert max(abs(e) for e in errors.values()) < 0.02, errors
     assert noisy_fit.converged_ and noisy_fit.warnings_ == []
     # Weights 1/sigma and an exact model: s^2 is a chi-square / dof with 36 000 dof (sd 0.0075).

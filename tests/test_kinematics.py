@@ -1,4 +1,4 @@
-"""Kinematics (seed paper eqs 1-22) against independent derivations, and the Fig. 3 table.
+"""Kinematics (the paper eqs 1-22) against independent derivations, and the Fig. 3 table.
 
 References used here, none of which calls the closed forms under test:
 positions of B from the intersection of the circles (A, S) and (C, l_BC); velocities by the

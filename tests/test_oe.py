@@ -211,7 +211,7 @@ def _ct_data(num, den, u, *, sigma=0.0, rng=None, delay_s=0.0, offset=0.0):
 
 def test_tfest_second_order_without_noise():
     est = TransferFunctionEstimator(2, 0).fit(_ct_data(G2_NUM, G2_DEN, U_PRBS))
-    # The brief asks for 1 %; exact ZOH simulation makes the noise-free optimum the truth
+    # The floor is 1 %; exact ZOH simulation makes the noise-free optimum the truth
     # (measured 1e-12), so 1e-6 is a far tighter and still safe check.
     np.testing.assert_allclose(est.model_.parameters, G2_TRUE, rtol=1e-6)
     np.testing.assert_allclose(est.srivc_parameters_, G2_TRUE, rtol=1e-2)   # SRIVC alone: 1 %

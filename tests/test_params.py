@@ -11,7 +11,7 @@ PAPER = load_params()
 
 
 def test_paper_values():
-    """Section 2 and 3 of the seed paper, as printed."""
+    """Section 2 and 3 of the paper, as printed."""
     p = PAPER
     assert (p.geometry.l_ac_m, p.geometry.l_bc_m, p.geometry.l_cd_m) == (4.0, 3.0, 5.0)
     assert math.degrees(p.geometry.tau_rad) == pytest.approx(70.0, abs=1e-12)

@@ -150,7 +150,7 @@ def test_savgol_velocity_beats_gradient_on_a_quantised_noisy_sine():
     inner = slice(100, -100)        # both methods away from their edge formulas
     rms_sg = np.sqrt(np.mean((derivative(x, DT) - v_true)[inner] ** 2))
     rms_grad = np.sqrt(np.mean((np.gradient(x, DT) - v_true)[inner] ** 2))
-    assert rms_grad / rms_sg >= 10.0        # the brief's requirement
+    assert rms_grad / rms_sg >= 10.0        # the requirement
     # and both agree with the white-noise gains: sigma^2 = 0.2^2 + 0.5^2 / 12 um^2
     sigma = math.sqrt(0.2e-6 ** 2 + q ** 2 / 12)
     assert rms_grad == pytest.approx(math.sqrt(0.5) * sigma / DT, rel=0.1)   # 5000 samples

@@ -5,7 +5,7 @@ References: the linear loop is checked against python-control's ``feedback`` and
 recursion); the measurement against :class:`tlw.plant.measurement.MeasurementChain` (the
 stand's chain applied to the whole true record); the inflated mass against the compiled
 plant's own mass term (:func:`tlw.plant.mechanics.generalised_forces`,
-M = m_piston + (I_link + m_D l_CD^2) k3^2, eq 30 of the seed paper folded on the stroke).
+M = m_piston + (I_link + m_D l_CD^2) k3^2, eq 30 of the paper folded on the stroke).
 """
 
 import io

@@ -130,7 +130,7 @@ def test_multisine_crest_factor_on_linear_grids(f_max_Hz):
                                    phases="random").command_V) for s in range(5)]
     schroeder = multisine(1.0, FS, 1.0, 1.0, f_max_Hz, grid="linear", phases="schroeder")
     cf = crest_factor(opt.command_V)
-    assert cf <= 1.5                                  # brief: at most about 1.5-1.7
+    assert cf <= 1.5                                  # the floor: at most about 1.5-1.7
     assert cf < crest_factor(schroeder.command_V)     # the optimisation improves its start
     assert cf < min(rand) - 0.5                       # clearly below random phases
 

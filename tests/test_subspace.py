@@ -68,7 +68,7 @@ def test_noise_free_recovers_the_system(method):
     # Order from the singular values: 4 significant, the rest at rounding level.
     assert est.order_ == 4
     assert est.singular_values_[4] < 1e-6 * est.singular_values_[3]
-    # Noise-free data: exact up to rounding (measured 1e-13); 1e-6 is the brief's bound and
+    # Noise-free data: exact up to rounding (measured 1e-13); 1e-6 is the floor and
     # leaves room for the 1e-7 relative cut of the pseudo-inverses.
     np.testing.assert_allclose(_eig(est.model_), np.sort_complex(POLES), atol=1e-6)
     assert _freq_error(est.model_, SISO) < 1e-6          # B, D and C too, same reason

@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tlw", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES,
         description="System identification and control design for electrohydraulic positioning "
-                    "systems: the planar two-link manipulator of the seed paper.")
+                    "systems: the planar two-link manipulator of 'Position modelling of planar two-link manipulator with electrohydraulic control system'.")
     sub = parser.add_subparsers(dest="subcommand", required=True, metavar="COMMAND")
 
     p = sub.add_parser("kinematics", help="positions, velocities, accelerations of B and D (eqs 1-22)")
