@@ -170,8 +170,11 @@ def fit_greybox_files(records, params0: PlantParams, free: Sequence[str]):
     from .modelfile import GreyBoxModel
     fit = GreyBoxFit(free=tuple(free)).fit(records, params0)
     corr = np.asarray(fit.correlation_)
+    # The fit estimates log(v / v0) (greybox_stats.py): its covariance, and so the draws of a
+    # robustness study, live in that scale; the standard errors are the absolute ones.
     return GreyBoxModel(fit.params_, dict(fit.estimates_), dict(fit.std_errors_), corr,
-                        {"free": list(free), "warnings": list(fit.warnings_)}), fit
+                        {"free": list(free), "warnings": list(fit.warnings_),
+                         "parameter_scale": "log"}), fit
 
 
 def write_identification(report: IdentificationReport, out: Path, *, force: bool = False) -> list[str]:

@@ -1,1 +1,1 @@
-"""Robustness studies and reports (issue 5): imported as tlw.report."""
+"""Robustness studies and reports: imported as tlw.report."""

@@ -13,11 +13,17 @@ taken from ``study.settings``. :func:`write_report` writes it atomically.
 Ranking score (:func:`rank_controllers`): controllers are sorted, lexicographically, by
 
 1. the number of diverged runs (fewer is better),
-2. the worst-case IAE over the converged runs [m s] (smaller is better),
-3. the worst-case overshoot [%] (smaller is better),
+2. the number of runs whose verdict failed (:func:`tlw.design.verdict.judge`: limit cycle,
+   end stop, not settled, command chatter, diverged; fewer is better),
+3. the worst-case IAE over the converged runs [m s] (smaller is better),
+4. the worst-case overshoot [%] (smaller is better),
 
-so the rank rewards the guaranteed tracking performance across the whole sweep, not the
-nominal one; a missing value (no converged run) sorts last.
+over EVERY run of the study (nominal, corners, grid, Monte Carlo), so the rank rewards the
+guaranteed tracking performance across the whole sweep, not the nominal one; a missing value
+(no converged run) sorts last. The page also counts the verdicts of each controller, lists
+every failed run, draws the worst runs' step responses (:mod:`tlw.report.verdicts`), and
+:func:`write_report` writes the worst run of each controller beside the page as a stand-data
+CSV, ``<controller>_worst.csv`` (:mod:`tlw.report.worst`).
 """
 
 from __future__ import annotations
@@ -35,7 +41,10 @@ import pandas as pd
 
 from tlw.plant.atomic import atomic_write, check_output_path
 from tlw.plant.plots import figure_png
+from tlw.plant.standdata import write_stand_csv
 from tlw.report import plots
+from tlw.report.verdicts import STATUSES, failed_runs, verdict_counts, worst_runs
+from tlw.report.worst import worst_file_name
 
 __all__ = ["CSP", "RANKING_METRICS", "rank_controllers", "render_report", "write_report"]
 
@@ -168,18 +177,23 @@ def rank_controllers(runs: pd.DataFrame, spec_result: Any = None) -> pd.DataFram
     -------
     DataFrame
         One row per controller, best first: ``rank``, ``controller``, ``n_runs``,
-        ``n_diverged``, then ``worst_<metric>`` and ``nominal_<metric>`` for each metric of
+        ``n_failed`` (failed verdicts; the diverged runs without verdict columns),
+        ``n_diverged``, ``worst_scenario`` (the id of the worst run,
+        :func:`tlw.report.verdicts.worst_runs`), then ``worst_<metric>`` and ``nominal_<metric>`` for each metric of
         :data:`RANKING_METRICS` in the runs' SI units (worst over the converged runs; a
         never-settled response makes the worst settling time inf; nominal from the first
         ``kind == "nominal"`` run, NaN if there is none), and ``spec_passed`` if given.
     """
     rows = []
+    worst_ids = worst_runs(runs, 1)
     for name, sub in runs.groupby(runs["controller"].astype(str), sort=False):
         div = sub["diverged"].astype(bool) if "diverged" in sub else pd.Series(False, sub.index)
+        failed = (~sub["verdict_passed"].astype(bool) if "verdict_passed" in sub else div)
         ok = sub.loc[~div]
         nominal = sub.loc[(sub["kind"] == "nominal") & ~div] if "kind" in sub else sub.iloc[:0]
         row: dict[str, Any] = {"controller": name, "n_runs": len(sub),
-                               "n_diverged": int(div.sum())}
+                               "n_failed": int(failed.sum()), "n_diverged": int(div.sum()),
+                               "worst_scenario": (worst_ids.get(name) or [None])[0]}
         for column, _, _, nan_is_worst in RANKING_METRICS:
             v = ok[column].astype(float) if column in ok else pd.Series(dtype=float)
             worst = float(v.max()) if v.notna().any() else math.nan
@@ -191,8 +205,9 @@ def rank_controllers(runs: pd.DataFrame, spec_result: Any = None) -> pd.DataFram
         rows.append(row)
     frame = pd.DataFrame(rows)
     if frame.empty:
-        return pd.DataFrame(columns=["rank", "controller", "n_runs", "n_diverged"])
-    frame = frame.sort_values(["n_diverged", "worst_iae", "worst_overshoot_pct", "controller"],
+        return pd.DataFrame(columns=["rank", "controller", "n_runs", "n_failed", "n_diverged"])
+    frame = frame.sort_values(["n_diverged", "n_failed", "worst_iae", "worst_overshoot_pct",
+                               "controller"],
                               na_position="last", kind="mergesort").reset_index(drop=True)
     frame.insert(0, "rank", np.arange(1, len(frame) + 1))
     if spec_result is not None:
@@ -221,7 +236,7 @@ def _verdict(spec_result: Any, frame: pd.DataFrame | None) -> str:
 
 
 def _ranking_html(ranking: pd.DataFrame, margins: Mapping[str, Any]) -> str:
-    header = ["rank", "controller", "runs", "diverged"]
+    header = ["rank", "controller", "runs", "failed verdicts", "diverged", "worst run"]
     for _, label, _, _ in RANKING_METRICS:
         header += [f"worst {label}", f"nominal {label}"]
     header.append("phase margin [deg]")
@@ -230,7 +245,8 @@ def _ranking_html(ranking: pd.DataFrame, margins: Mapping[str, Any]) -> str:
         header.append("specification")
     rows, classes = [], []
     for r in ranking.to_dict("records"):
-        row: list[Any] = [int(r["rank"]), r["controller"], int(r["n_runs"]), int(r["n_diverged"])]
+        row: list[Any] = [int(r["rank"]), r["controller"], int(r["n_runs"]), int(r["n_failed"]),
+                          int(r["n_diverged"]), r["worst_scenario"]]
         for column, _, scale, _ in RANKING_METRICS:
             row += [r[f"worst_{column}"] * scale, r[f"nominal_{column}"] * scale]
         m = margins.get(r["controller"]) or {}
@@ -241,6 +257,39 @@ def _ranking_html(ranking: pd.DataFrame, margins: Mapping[str, Any]) -> str:
         rows.append(row)
     return _table(header, rows, text_columns=2, row_classes=classes or None,
                   table_id="ranking-table")
+
+
+def _verdicts_html(runs: pd.DataFrame, worst: Mapping[str, Sequence[str]],
+                   files: Mapping[str, str]) -> str:
+    """The verdict counts per controller, the worst runs and every failed run."""
+    counts = verdict_counts(runs)
+    if counts.empty:
+        return '<p class="muted">The runs carry no verdicts.</p>'
+    header = ["controller", "runs", *STATUSES, "settled with chatter", "failed",
+              "failed scenarios"]
+    rows = [[r["controller"], r["n_runs"], *[r[s] for s in STATUSES], r["command_chatter"],
+             r["n_failed"], r["failed_scenarios"] or "none"] for r in counts.to_dict("records")]
+    classes = ["bad" if r["n_failed"] else "good" for r in counts.to_dict("records")]
+    out = ["<p>Verdict of every run on its trajectory (tlw.design.verdict.judge): settled, "
+           "limit cycle, end stop, diverged or not settled; a run passes when it settled "
+           "without command chatter or end-stop contact.</p>",
+           _table(header, rows, row_classes=classes, table_id="verdict-table")]
+    status = {(str(c), str(s)): str(v) for c, s, v in
+              zip(runs["controller"], runs["scenario_id"], runs["status"])}
+    wrows = [[c, i + 1, sid, status.get((c, sid), ""), files.get(c, "") if i == 0 else ""]
+             for c, ids in worst.items() for i, sid in enumerate(ids)]
+    out += ["<h3>Worst runs of each controller</h3>",
+            _table(["controller", "rank", "scenario", "status", "trajectory file"], wrows,
+                   text_columns=5, table_id="worst-table")]
+    fails = failed_runs(runs)
+    out.append(f"<h3>Failed runs ({len(fails)} of {len(runs)})</h3>")
+    if len(fails):
+        out.append(_table(list(fails.columns), fails.itertuples(index=False),
+                          text_columns=len(fails.columns), table_id="failures-table",
+                          row_classes=["bad"] * len(fails)))
+    else:
+        out.append('<p id="failures-table">No run failed its verdict.</p>')
+    return "".join(out)
 
 
 def _spec_html(frame: pd.DataFrame | None, spec_result: Any) -> str:
@@ -359,26 +408,47 @@ def render_report(study: Any, spec_result: Any = None, *,
     kinds = runs["kind"].value_counts().to_dict() if "kind" in runs else {}
     summary = (f"{len(ranking)} controllers, {n_scen} scenarios, {len(runs)} runs ("
                + ", ".join(f"{v} {k}" for k, v in kinds.items()) + ")")
+    judged = "verdict_passed" in runs
+    if judged:
+        n_bad = int((~runs["verdict_passed"].astype(bool)).sum())
+        summary += f"; {n_bad} of {len(runs)} runs failed their verdict"
+    worst = dict(getattr(study, "worst", None) or {}) or (worst_runs(runs) if judged else {})
+    files = {c: worst_file_name(c) for c in (getattr(study, "worst_records", None) or {})}
+    status = ({(str(c), str(sid)): str(v) for c, sid, v in
+               zip(runs["controller"], runs["scenario_id"], runs["status"])} if judged else {})
+    steps_caption = ("Step responses per controller: its worst runs over the whole study "
+                     "(nominal, corners, grid and Monte Carlo; worst verdict first, then "
+                     "largest IAE) in colour, the nominal run black, the corner runs grey."
+                     if worst else "Step responses of the nominal and corner scenarios, per "
+                     "controller.")
     figures = [
         _img(plots.plot_ranking(ranking), "ranking bar chart",
-             "Worst-case IAE per controller, in ranking order."),
-        _img(plots.plot_step_responses(study.traces), "step responses",
-             "Step responses of the nominal and corner scenarios, per controller."),
+             "Worst-case IAE per controller over every run, in ranking order."),
+        _img(plots.plot_step_responses(study.traces, worst=worst or None, status=status),
+             "step responses", steps_caption),
         _img(plots.plot_metric_vs_mass(runs), "metrics against load mass",
-             "Overshoot, settling time, IAE and offset against the load-mass factor."),
+             "Overshoot, settling time, IAE and offset against the load-mass factor: every "
+             "run a marker; the line the worst case of every run, Monte Carlo included, "
+             "grouped by the nearest mass level."),
         _img(plots.plot_margins(margins), "stability margins",
              "Margins of each controller's nominal linear loop (n/a: no linear loop)."),
     ]
+    score = ("fewest diverged runs, then fewest failed verdicts" if judged
+             else "fewest diverged runs")
     body = [
         f"<header><h1>{_e(title)}</h1><p>{_e(summary)}</p>",
         _verdict(spec_result, frame), "</header>",
-        '<nav><a href="#ranking">Ranking</a><a href="#plots">Plots</a>'
+        '<nav><a href="#ranking">Ranking</a><a href="#verdicts">Verdicts</a>'
+        '<a href="#plots">Plots</a>'
         '<a href="#specification">Pass/fail</a><a href="#margins">Margins</a>'
         '<a href="#appendix">Appendix</a></nav>',
-        '<section id="ranking"><h2>Ranking</h2><p>Score, compared in order: fewest diverged '
-        "runs, then smallest worst-case IAE, then smallest worst-case overshoot (worst over "
-        "the converged runs of the whole sweep; a never-settled response has an infinite "
-        "settling time).</p>", _ranking_html(ranking, margins), "</section>",
+        f'<section id="ranking"><h2>Ranking</h2><p>Score, compared in order: {score}, then '
+        "smallest worst-case IAE, then smallest worst-case overshoot (worst over the "
+        "converged runs of the whole study: nominal, corners, grid and Monte Carlo; a "
+        "never-settled response has an infinite settling time).</p>",
+        _ranking_html(ranking, margins), "</section>",
+        '<section id="verdicts"><h2>Verdicts of every run</h2>',
+        _verdicts_html(runs, worst, files), "</section>",
         '<section id="plots"><h2>Plots</h2>', *figures, "</section>",
         '<section id="specification"><h2>Pass/fail against the specification</h2>',
         _spec_html(frame, spec_result), "</section>",
@@ -395,11 +465,20 @@ def render_report(study: Any, spec_result: Any = None, *,
 
 def write_report(path: str | os.PathLike[str], study: Any, spec_result: Any = None, *,
                  force: bool = False, title: str = "tlw robustness report") -> Path:
-    """Render the report and write it atomically to `path`.
+    """Render the report and write it atomically to `path`, and beside it the worst run of
+    each controller that the study kept (``study.worst_records``) as a stand-data CSV,
+    ``<controller>_worst.csv`` (:mod:`tlw.report.worst`).
 
-    Raises :class:`tlw.plant.atomic.OutputExistsError` before rendering when `path` exists
-    and `force` is False, :class:`tlw.plant.atomic.OutputError` for an unwritable directory.
-    Returns the written path.
+    Raises :class:`tlw.plant.atomic.OutputExistsError` before rendering or writing anything
+    when `path` or one of the CSVs exists and `force` is False,
+    :class:`tlw.plant.atomic.OutputError` for an unwritable directory. Returns the written
+    path of the page.
     """
-    check_output_path(path, force=force)
-    return atomic_write(path, render_report(study, spec_result, title=title), force=force)
+    records = dict(getattr(study, "worst_records", None) or {})
+    csvs = {Path(path).with_name(worst_file_name(c)): data for c, data in records.items()}
+    for target in (path, *csvs):
+        check_output_path(target, force=force)
+    text = render_report(study, spec_result, title=title)
+    for target, data in csvs.items():
+        write_stand_csv(target, data, force=force)
+    return atomic_write(path, text, force=force)

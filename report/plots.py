@@ -43,18 +43,25 @@ def _style(i: int) -> dict[str, Any]:
     return {"color": f"C{i % 10}", "marker": _MARKERS[i % len(_MARKERS)]}
 
 
-def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: int = 3
-                        ) -> Figure:
-    """Step responses across the sweep, one panel per controller.
+def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: int = 3,
+                        worst: Mapping[str, Sequence[str]] | None = None,
+                        status: Mapping[tuple[str, str], str] | None = None) -> Figure:
+    """Step responses across the sweep, one panel per controller, its worst runs highlighted.
 
     Parameters
     ----------
     traces : mapping controller -> list of (scenario_id, time_s, stroke_m, reference_m)
-        Times [s], stroke and reference [m] as 1-D arrays of equal length; the reference is
-        drawn once per panel (dashed black, from the first trace), each scenario in its own
-        colour; the stroke is shown relative to the reference's initial value, in mm.
+        Times [s], stroke and reference [m] as 1-D arrays of equal length (NaN where a run
+        diverged); the stroke is shown relative to the reference's initial value, in mm, the
+        reference dashed black (from the first trace).
     max_columns : int, optional
         Panels per row (default 3).
+    worst : mapping controller -> scenario ids, optional
+        The controller's worst runs, worst first: drawn in colour (C0 the worst) with their id
+        and status in the panel's legend; the other traces (nominal black, the rest grey) are
+        context. Without it every trace has its own colour.
+    status : mapping (controller, scenario_id) -> verdict status, optional
+        Shown in the legend next to each highlighted run.
 
     Returns
     -------
@@ -65,30 +72,48 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
         return _empty(Figure(figsize=(8.0, 2.5), layout="constrained"), "no step traces")
     ncol = min(max_columns, len(names))
     nrow = math.ceil(len(names) / ncol)
-    fig = Figure(figsize=(4.2 * ncol, 3.0 * nrow + 0.6), layout="constrained")
+    fig = Figure(figsize=(4.2 * ncol, 3.3 * nrow + 0.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(nrow, ncol, sharex=True, squeeze=False)).ravel()
     ids = sorted({str(tr[0]) for c in names for tr in traces[c]})
     colour = {sid: f"C{i % 10}" for i, sid in enumerate(ids)}
+    status = status or {}
     for ax, name in zip(axes, names):
+        highlight = [str(s) for s in (worst or {}).get(name, [])]
         first = True
-        for sid, t, y, r in traces[name]:
+        drawn = sorted(traces[name], key=lambda tr: str(tr[0]) in highlight)   # worst on top
+        for sid, t, y, r in drawn:
+            sid = str(sid)
             t, y, r = (np.asarray(a, dtype=float) for a in (t, y, r))
             base = r[0] if r.size else 0.0
             if first:
                 ax.plot(t, (r - base) * 1e3, "k--", lw=0.9, label="reference")
                 first = False
-            ax.plot(t, (y - base) * 1e3, lw=0.9, color=colour[str(sid)], label=str(sid))
+            if worst is None:
+                ax.plot(t, (y - base) * 1e3, lw=0.9, color=colour[sid], label=sid)
+            elif sid in highlight:
+                j = highlight.index(sid)
+                st = status.get((name, sid))
+                ax.plot(t, (y - base) * 1e3, lw=1.3, color=f"C{j % 10}", zorder=3,
+                        label=f"worst {j + 1}: {sid}" + (f" ({st})" if st else ""))
+            elif sid == "nominal":
+                ax.plot(t, (y - base) * 1e3, lw=1.0, color="k", alpha=0.7, label="nominal")
+            else:
+                ax.plot(t, (y - base) * 1e3, lw=0.6, color="0.7", zorder=1)
         ax.set_title(str(name))
         ax.set_xlabel("time t [s]")
         ax.set_ylabel("stroke change [mm]")
         ax.grid(True, alpha=0.3)
+        if worst is not None:
+            ax.legend(fontsize="x-small", loc="best")
     for ax in axes[len(names):]:
         ax.set_axis_off()
-    if len(ids) <= 12:
+    if worst is None and len(ids) <= 12:
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)),
                    fontsize="small")
-    fig.suptitle("Step responses across the sweep (nominal and corners)")
+    fig.suptitle("Step responses: the worst runs of each controller over the whole study "
+                 "(colour), the nominal run (black), the corner runs (grey)"
+                 if worst is not None else "Step responses across the sweep")
     return fig
 
 
@@ -96,10 +121,12 @@ def plot_metric_vs_mass(runs: pd.DataFrame,
                         metrics: Sequence[tuple[str, str, float]] = METRICS_VS_MASS) -> Figure:
     """Metrics against the load-mass factor, one marker set per controller.
 
-    Every run is a marker (diverged runs are left out); the line joins each controller's
-    worst case at each distinct ``mass_factor`` of the structured runs (``kind`` nominal,
-    corner, grid: the other parameters vary at each mass), so that the Monte-Carlo draws,
-    each at its own mass, show as markers without making the line zig-zag.
+    Every run is a marker (diverged runs have no metrics and are left out; a run whose verdict
+    failed is drawn as a filled red-edged marker when ``verdict_passed`` is a column). The
+    line is each controller's worst case over EVERY run, the Monte-Carlo draws included: the
+    runs are grouped by the nearest mass level of the structured runs (``kind`` nominal,
+    corner, grid), or by their own mass factor when there are fewer than two such levels, and
+    the line joins the worst value of each group at the level.
 
     Parameters
     ----------
@@ -121,8 +148,11 @@ def plot_metric_vs_mass(runs: pd.DataFrame,
     fig = Figure(figsize=(5.0 * ncol, 3.2 * nrow + 0.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(nrow, ncol, sharex=True, squeeze=False)).ravel()
     names = list(dict.fromkeys(runs["controller"].astype(str)))
-    line_rows = (ok["kind"] != "montecarlo" if "kind" in ok
-                 else pd.Series(True, index=ok.index))
+    structured = (ok.loc[ok["kind"] != "montecarlo", "mass_factor"] if "kind" in ok
+                  else ok["mass_factor"])
+    levels = np.unique(structured.astype(float).dropna().to_numpy())
+    failed = (~ok["verdict_passed"].astype(bool) if "verdict_passed" in ok
+              else pd.Series(False, index=ok.index))
     for ax, (column, label, scale) in zip(axes, metrics):
         for i, name in enumerate(names):
             sub = ok.loc[ok["controller"].astype(str) == name, ["mass_factor", column]]
@@ -130,12 +160,19 @@ def plot_metric_vs_mass(runs: pd.DataFrame,
             if sub.empty:
                 continue
             st = _style(i)
-            ax.plot(sub["mass_factor"], sub[column] * scale, ls="none", marker=st["marker"],
-                    color=st["color"], alpha=0.45, ms=4)
-            structured = sub.loc[line_rows.reindex(sub.index, fill_value=False)]
-            if structured["mass_factor"].nunique() >= 2:
-                sub = structured
-            worst = sub.groupby("mass_factor")[column].max().sort_index()
+            bad = failed.reindex(sub.index, fill_value=False).to_numpy()
+            ax.plot(sub["mass_factor"][~bad], sub[column][~bad] * scale, ls="none",
+                    marker=st["marker"], color=st["color"], alpha=0.45, ms=4)
+            if bad.any():
+                ax.plot(sub["mass_factor"][bad], sub[column][bad] * scale, ls="none",
+                        marker=st["marker"], mfc=st["color"], mec="#c0392b", mew=1.2, ms=5,
+                        alpha=0.8)
+            mass = sub["mass_factor"].to_numpy()
+            if levels.size >= 2:
+                level = levels[np.argmin(np.abs(mass[:, None] - levels[None, :]), axis=1)]
+            else:
+                level = mass
+            worst = sub[column].groupby(level).max().sort_index()
             ax.plot(worst.index, worst.to_numpy() * scale, color=st["color"],
                     marker=st["marker"], ms=5, lw=1.2, label=name)
         ax.set_ylabel(label)
@@ -149,7 +186,8 @@ def plot_metric_vs_mass(runs: pd.DataFrame,
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncol=min(8, len(labels)),
                    fontsize="small")
-    fig.suptitle("Metrics against load mass (markers: runs; line: worst case per mass)")
+    fig.suptitle("Metrics against load mass (markers: runs, red edge: failed verdict; "
+                 "line: worst of every run nearest each mass level)")
     return fig
 
 
@@ -210,8 +248,9 @@ def plot_ranking(ranking: pd.DataFrame, *, column: str = "worst_iae",
     ----------
     ranking : DataFrame
         :func:`tlw.report.html.rank_controllers` output: columns ``rank``, ``controller``,
-        `column`, and optionally ``n_diverged`` and ``spec_passed`` (bars of failing
-        controllers hatched, of controllers with a diverged run red).
+        `column`, and optionally ``n_diverged``, ``n_failed`` and ``spec_passed`` (bars of
+        controllers failing the specification hatched, of controllers with a diverged run
+        red, with another failed verdict orange; the counts are written beside the bar).
     column, label, scale : the drawn column, its axis label and the factor to its unit.
 
     Returns
@@ -232,15 +271,19 @@ def plot_ranking(ranking: pd.DataFrame, *, column: str = "worst_iae",
                 else np.zeros(len(r), dtype=int))
     failed = ((~r["spec_passed"].astype(bool)).to_numpy() if "spec_passed" in r
               else np.zeros(len(r), dtype=bool))
-    for yi, v, d, f in zip(y, vals, diverged, failed):
-        ax.barh(yi, v if np.isfinite(v) else top, color="#c0392b" if d > 0 else "#2e86c1",
+    n_bad = (r["n_failed"].astype(int).to_numpy() if "n_failed" in r else diverged)
+    for yi, v, d, nb, f in zip(y, vals, diverged, n_bad, failed):
+        ax.barh(yi, v if np.isfinite(v) else top,
+                color="#c0392b" if d > 0 else ("#e67e22" if nb > 0 else "#2e86c1"),
                 hatch="//" if f else None, edgecolor="white")
-        ax.annotate(f"{v:.3g} ({int(d)} diverged)" if d else f"{v:.3g}",
+        notes = ([f"{int(nb)} failed"] if "n_failed" in r and nb else []) + \
+            ([f"{int(d)} diverged"] if d else [])
+        ax.annotate(f"{v:.3g}" + (f" ({', '.join(notes)})" if notes else ""),
                     (v if np.isfinite(v) else top, yi),
                     xytext=(3, 0), textcoords="offset points", va="center", fontsize="small")
     ax.set_yticks(y, [f"{int(k)}. {c}" for k, c in zip(r["rank"], r["controller"].astype(str))])
     ax.set_xlabel(label)
     ax.set_xlim(0.0, top * 1.15)
     ax.grid(True, axis="x", alpha=0.3)
-    ax.set_title("Ranking (hatched: fails the specification)")
+    ax.set_title("Ranking over every run (hatched: fails the specification)")
     return fig

@@ -4,9 +4,12 @@ Each task designs its controller from the nominal design model (once per worker 
 cached; the design is deterministic, so every worker holds the same controller), runs a fresh
 copy of it on the scenario's plant and writes one JSON file, atomically, into the work
 directory: ``{controller}__{scenario_id}.json`` with the study's fingerprint, the runs-table
-row and, for the nominal and corner scenarios, the trace (at most :data:`TRACE_POINTS`
-samples, every k-th). A task whose file exists with the same fingerprint is skipped, so that
-a study started again resumes; a file of another study (another fingerprint) is an error.
+row (with the verdict of :func:`tlw.design.verdict.judge`: ``status``, ``verdict_passed``,
+``verdict_failures``), the whole verdict and the trace of the run (at most
+:data:`TRACE_POINTS` samples, every k-th; a run whose plant integration failed keeps the part
+it ran, a non-finite stroke is null). A task whose file exists with the same fingerprint is
+skipped, so that a study started again resumes; a file of another study (another
+fingerprint) is an error.
 The numbers go through the files in every mode (JSON keeps a float's repr exactly), so the
 in-process, pool and Dask runs give identical tables.
 
@@ -36,13 +39,16 @@ from tlw.design.catalogue import build_controller
 from tlw.design.plant_model import DesignModel
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import inflated_mass_kg
+from tlw.design.verdict import judge
 from tlw.plant.atomic import atomic_write
 from tlw.plant.params import params_to_dict
 
 from .scenarios import ScenarioSpec, StudyError, plant_for
+from .verdicts import diverged_row, verdict_row
 
-__all__ = ["FORMAT", "TRACE_POINTS", "METRIC_COLUMNS", "TaskContext", "Task", "ProgressBar",
-           "model_token", "run_task", "execute", "read_record", "design_controller"]
+__all__ = ["FORMAT", "TRACE_POINTS", "METRIC_COLUMNS", "TaskContext", "Task", "Simulated",
+           "ProgressBar", "model_token", "simulate", "run_task", "execute", "read_record",
+           "design_controller"]
 
 FORMAT = "tlw-study-run"
 #: Most samples kept of a trace (every k-th sample; plots need no more).
@@ -52,7 +58,6 @@ METRIC_COLUMNS = {"abs_offset_m": "abs_offset", "overshoot_pct": "overshoot_pct"
                   "rise_time_s": "rise_time_s", "settling_time_s": "settling_time_s",
                   "iae": "iae", "itae": "itae", "control_energy_V2_s": "control_energy_V2_s",
                   "saturation_time_s": "saturation_time_s"}
-_TRACE_KINDS = ("nominal", "corner")
 
 _MODELS: dict[str, DesignModel] = {}
 _CONTROLLERS: dict[tuple[str, str], Controller] = {}
@@ -107,13 +112,46 @@ def _finite(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _clean_verdict(verdict) -> dict[str, Any] | None:
+    if verdict is None:
+        return None
+    out = verdict.to_dict()
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Simulated:
+    """One (controller, scenario) run: the plant and scenario it ran on, the closed-loop result
+    (None when the runner raised) and the plant failure message (None if there was none)."""
+
+    plant: Any
+    scenario: Scenario
+    result: Any
+    failure: str | None
+
+
+def simulate(ctx: TaskContext, controller_name: str, spec: ScenarioSpec) -> Simulated:
+    """Run a fresh copy of the designed controller on the scenario's nonlinear plant: the same
+    run, bit for bit, whenever and wherever it is repeated (seeded noise, fixed design)."""
+    dm = _model(ctx)
+    controller = copy.deepcopy(design_controller(ctx, controller_name))
+    plant = plant_for(spec, dm.params)
+    scenario = Scenario(**{**ctx.scenario, "seed": int(spec.seed)})
+    try:
+        result = run_closed_loop(controller, plant, scenario, rtol=ctx.rtol)
+        failure = result.settings.get("plant_failure")
+    except DesignError as exc:      # a runner that raises when the integrator gives up
+        result, failure = None, str(exc)
+    return Simulated(plant, scenario, result, failure)
+
+
 def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
     """Run one (controller, scenario), write its record file, return the record."""
     dm = _model(ctx)
-    controller = copy.deepcopy(design_controller(ctx, task.controller))
     spec = task.spec
-    plant = plant_for(spec, dm.params)
-    scenario = Scenario(**{**ctx.scenario, "seed": int(spec.seed)})
+    t0 = time.perf_counter()
+    sim = simulate(ctx, task.controller, spec)
+    plant, scenario, result, failure = sim.plant, sim.scenario, sim.result, sim.failure
     cyl = plant.cylinder
     row: dict[str, Any] = {
         "controller": task.controller, "scenario_id": spec.scenario_id, "kind": spec.kind,
@@ -125,26 +163,26 @@ def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
         "coulomb_friction_N": cyl.coulomb_friction_N,
         "viscous_friction_N_s_per_m": cyl.viscous_friction_N_s_per_m,
         "noise_scale": float(spec.values.get("noise_scale", 1.0)), "seed": int(spec.seed)}
-    trace = None
-    t0 = time.perf_counter()
-    try:
-        result = run_closed_loop(controller, plant, scenario, rtol=ctx.rtol)
-    except DesignError:             # the integrator gave up: the loop ran away
-        result = None
-    diverged = result is None or not bool(np.all(np.isfinite(result.stroke_m)))
-    if diverged:
-        row.update({c: None for c in METRIC_COLUMNS})
-    else:
+    has_run = result is not None and result.time_s.size >= 3
+    verdict = judge(result) if has_run else None
+    row.update(verdict_row(verdict) if verdict is not None
+               else diverged_row(failure or "the run ended before it began"))
+    complete = has_run and not failure and bool(np.all(np.isfinite(result.stroke_m)))
+    if complete:
         m = result.step_metrics(step_time_s=scenario.step_time_s)
         row.update({c: _finite(getattr(m, a)) for c, a in METRIC_COLUMNS.items()})
-        if spec.kind in _TRACE_KINDS:
-            k = max(1, math.ceil(result.time_s.size / TRACE_POINTS))
-            trace = {"time_s": result.time_s[::k].tolist(), "stroke_m": result.stroke_m[::k].tolist(),
-                     "reference_m": result.reference_m[::k].tolist()}
-    row["diverged"] = diverged
+    else:
+        row.update({c: None for c in METRIC_COLUMNS})
+    trace = None
+    if has_run:
+        k = max(1, math.ceil(result.time_s.size / TRACE_POINTS))
+        trace = {"time_s": result.time_s[::k].tolist(),
+                 "stroke_m": [_finite(v) for v in result.stroke_m[::k]],
+                 "reference_m": result.reference_m[::k].tolist()}
+    row["diverged"] = row["status"] == "diverged"
     row.update({f"identified_{k}": float(v) for k, v in spec.identified.items()})
     record = {"format": FORMAT, "fingerprint": ctx.fingerprint, "row": row, "trace": trace,
-              "elapsed_s": time.perf_counter() - t0}
+              "verdict": _clean_verdict(verdict), "elapsed_s": time.perf_counter() - t0}
     atomic_write(task.path, json.dumps(record, allow_nan=False), force=True)
     return record
 

@@ -13,9 +13,10 @@ A study varies up to :data:`MAX_VARIED` quantities of the plant inside a box of 
   other quantities nominal; ``"grid-00"`` ...);
 - ``n_montecarlo`` **Monte-Carlo** draws, uniform in the box (``"mc-000"`` ...), each also
   drawing the identified parameters of a grey-box model file from their estimated
-  distribution when ``model_file`` is given: multivariate normal on the estimates with
-  covariance ``D R D`` (``D`` the standard errors, ``R`` the correlation), a draw with a
-  non-positive value rejected and drawn again.
+  distribution when ``model_file`` is given: normal in the scale the fit estimated the
+  covariance in (log of the parameters for the grey-box fit), with the standard errors and
+  the correlation of the file; a draw the plant parameter set refuses is rejected and drawn
+  again, a bounded number of times (:mod:`tlw.report.identified`).
 
 Draw ``i`` uses its own random stream, ``SeedSequence(seed, spawn_key=(1, i))``, so that
 ``mc-013`` is the same plant whatever ``n_montecarlo`` is; the noise seed of every scenario but
@@ -37,12 +38,14 @@ import numpy as np
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.runner import Scenario
 from tlw.design.sweeps import load_mass_variants
-from tlw.identify.greybox_params import FREE_PARAMETERS, apply_to_params, resolve_free
-from tlw.identify.modelfile import GreyBoxModel, load_model
+from tlw.identify.greybox_params import apply_to_params, resolve_free
 from tlw.plant.params import PlantParams
 
+from .errors import StudyError
+from .identified import IdentifiedDistribution
+
 __all__ = ["StudyError", "RANGE_KEYS", "MAX_VARIED", "DEFAULT_RANGES", "StudyDefinition",
-           "ScenarioSpec", "scenarios", "plant_for"]
+           "ScenarioSpec", "scenarios", "identified_distribution", "plant_for"]
 
 #: The quantities a study may vary [unit in the name]. ``mass_factor`` scales the inflated
 #: mass on the stroke (:func:`tlw.design.sweeps.load_mass_variants`); ``supply_factor`` and
@@ -64,10 +67,6 @@ _NONNEGATIVE = ("coulomb_friction_N", "viscous_friction_N_s_per_m", "noise_scale
 _POSITIVE = ("mass_factor", "supply_pressure_Pa", "supply_factor", "friction_factor")
 _TOP_KEYS = ("controllers", "seed", "n_montecarlo", "ranges", "grid", "scenario", "model_file")
 _SCENARIO_KEYS = tuple(f.name for f in fields(Scenario) if f.name != "reference_m")
-
-
-class StudyError(ValueError):
-    """A study definition or a study run that cannot be used; the message names the key."""
 
 
 def _number(where: str, v) -> float:
@@ -253,40 +252,21 @@ def _noise_seed(seed: int, scenario_id: str) -> int:
     return zlib.crc32(f"{seed}:{scenario_id}".encode("utf-8")) & 0x7FFFFFFF
 
 
-def _identified_sampler(path: str):
-    model = load_model(path)
-    if not isinstance(model, GreyBoxModel):
-        raise StudyError(f"model_file: expected a grey-box model file (with a covariance of the "
-                         f"physical parameters), got {type(model).__name__} from {path}")
-    names = tuple(model.estimates)
-    unknown = [n for n in names if n not in FREE_PARAMETERS]
-    if unknown:
-        raise StudyError(f"model_file: unknown grey-box parameter {unknown[0]!r}; expected some of "
-                         f"{sorted(FREE_PARAMETERS)}")
-    mean = np.array([model.estimates[n] for n in names], dtype=float)
-    std = np.array([model.std_errors[n] for n in names], dtype=float)
-    corr = np.asarray(model.correlation, dtype=float)
-    if corr.shape != (mean.size, mean.size) or not np.all(np.isfinite(std)):
-        raise StudyError(f"model_file: expected finite standard errors and a {mean.size}x{mean.size} "
-                         f"correlation, got shape {corr.shape}")
-    cov = std[:, None] * corr * std[None, :]
-
-    def draw(rng: np.random.Generator) -> dict[str, float]:
-        for _ in range(1000):
-            x = rng.multivariate_normal(mean, cov, method="eigh")
-            if np.all(x > 0):
-                return {n: float(v) for n, v in zip(names, x)}
-        raise StudyError(f"model_file: 1000 draws of {list(names)} in a row had a non-positive "
-                         f"value; the standard errors {std.tolist()} are too wide")
-
-    return draw
+def identified_distribution(definition: StudyDefinition) -> IdentifiedDistribution | None:
+    """The distribution the Monte-Carlo draws take the identified parameters from (None
+    without a model file); see :mod:`tlw.report.identified`."""
+    if definition.model_file is None:
+        return None
+    return IdentifiedDistribution.from_file(definition.model_file)
 
 
-def scenarios(definition: StudyDefinition) -> list[ScenarioSpec]:
+def scenarios(definition: StudyDefinition, *,
+              distribution: IdentifiedDistribution | None = None) -> list[ScenarioSpec]:
     """The scenarios of a study: nominal, corners, grid, Monte Carlo (the module docstring).
 
     Deterministic for a definition; the ids and the plants of the first ``n`` Monte-Carlo
-    draws do not depend on ``n_montecarlo``.
+    draws do not depend on ``n_montecarlo``. ``distribution``: the one of the definition's
+    model file, already loaded (its counts of draws and rejections grow); default loaded here.
     """
     d = definition
     fixed = {k: lo for k, (lo, hi) in d.ranges.items() if lo == hi}
@@ -304,12 +284,14 @@ def scenarios(definition: StudyDefinition) -> list[ScenarioSpec]:
         for j, point in enumerate(points):
             sid = f"grid-{j:0{width}d}"
             out.append(ScenarioSpec(sid, "grid", {**fixed, **dict(point)}, _noise_seed(d.seed, sid)))
-    draw_identified = _identified_sampler(d.model_file) if d.model_file and d.n_montecarlo else None
+    dist = distribution
+    if dist is None and d.n_montecarlo:
+        dist = identified_distribution(d)
     for i in range(d.n_montecarlo):
         sid = f"mc-{i:03d}"
         rng = np.random.default_rng(np.random.SeedSequence(d.seed, spawn_key=(1, i)))
         vals = {k: float(rng.uniform(*d.ranges[k])) for k in varied}
-        ident = draw_identified(rng) if draw_identified else {}
+        ident = dist.draw(rng)[0] if dist is not None else {}
         out.append(ScenarioSpec(sid, "montecarlo", {**fixed, **vals}, _noise_seed(d.seed, sid), ident))
     return out
 

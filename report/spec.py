@@ -5,12 +5,19 @@ A specification is TOML (or its parsed dict)::
     name = "positioning axis, acceptance"      # optional
     description = "..."                         # optional
 
+    allowed_verdicts = ["not_settled"]        # optional, default none: every failure counts
+
     [limits]
     max_overshoot_pct = 10.0
     max_abs_offset_m = 1e-4
     max_settling_time_s = 1.5
     min_phase_margin_deg = 30.0
 
+Every run's verdict (:func:`tlw.design.verdict.judge`, the ``status`` and ``verdict_passed``
+columns of the runs table) is part of the specification: a run that did not pass fails with
+``"verdict <kind>"`` (kind: diverged, end_stop, limit_cycle, not_settled, or command_chatter for
+a run that settled with a chattering command), unless ``allowed_verdicts`` names that kind
+(:data:`tlw.report.verdicts.FAILURE_KINDS`). A controller with any such failed run fails.
 Run limits (:data:`RUN_LIMITS`) apply to every (controller, scenario) row of the runs table;
 margin limits (:data:`MARGIN_LIMITS`) apply once per controller, to its nominal loop's margins,
 and count against every row of that controller. A diverged run fails (``"diverged"``), and so
@@ -34,6 +41,8 @@ from typing import Any, Mapping
 
 import pandas as pd
 
+from .verdicts import FAILURE_KINDS, STATUSES, failure_kind, verdict_counts
+
 __all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecResult"]
 
 #: run limit -> (runs column, "max" | "min", unit)
@@ -54,7 +63,7 @@ MARGIN_LIMITS = MappingProxyType({
     "min_delay_margin_s": ("delay_margin_s", "min", "s"),
     "max_peak_sensitivity": ("peak_sensitivity", "max", ""),
 })
-_TOP_KEYS = ("name", "description", "limits")
+_TOP_KEYS = ("name", "description", "limits", "allowed_verdicts")
 
 
 class SpecError(ValueError):
@@ -85,11 +94,15 @@ class Specification:
     limits : mapping name -> bound
         Names of :data:`RUN_LIMITS` and :data:`MARGIN_LIMITS` (units in the names).
     name, description : str
+    allowed_verdicts : tuple of str
+        Failure kinds of :data:`tlw.report.verdicts.FAILURE_KINDS` that do not fail a run
+        (default none).
     """
 
     limits: Mapping[str, float]
     name: str = "specification"
     description: str = ""
+    allowed_verdicts: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.limits, Mapping) or not self.limits:
@@ -106,6 +119,14 @@ class Specification:
         for key in ("name", "description"):
             if not isinstance(getattr(self, key), str):
                 raise SpecError(f"{key}: expected a string, got {getattr(self, key)!r}")
+        allowed = self.allowed_verdicts
+        if isinstance(allowed, str) or not all(isinstance(a, str) for a in allowed):
+            raise SpecError(f"allowed_verdicts: expected a list of failure kinds, got {allowed!r}")
+        bad = [a for a in allowed if a not in FAILURE_KINDS]
+        if bad:
+            raise SpecError(f"allowed_verdicts: unknown failure kind {bad[0]!r}; expected some "
+                            f"of {list(FAILURE_KINDS)}")
+        object.__setattr__(self, "allowed_verdicts", tuple(dict.fromkeys(allowed)))
 
     @classmethod
     def from_toml(cls, source: str | Path | Mapping[str, Any]) -> "Specification":
@@ -127,10 +148,13 @@ class Specification:
             raise SpecError("specification: expected a [limits] table")
         if not isinstance(data["limits"], Mapping):
             raise SpecError(f"limits: expected a table, got {data['limits']!r}")
-        return cls(dict(data["limits"]), data.get("name", "specification"), data.get("description", ""))
+        allowed = data.get("allowed_verdicts", ())
+        return cls(dict(data["limits"]), data.get("name", "specification"), data.get("description", ""),
+                   tuple(allowed) if isinstance(allowed, (list, tuple)) else allowed)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "description": self.description, "limits": dict(self.limits)}
+        return {"name": self.name, "description": self.description, "limits": dict(self.limits),
+                "allowed_verdicts": list(self.allowed_verdicts)}
 
     def check(self, study) -> "SpecResult":
         """Each row of ``study.runs`` and each controller's margins against the limits.
@@ -167,31 +191,45 @@ class Specification:
                 margin_fail[c] = fails
                 margin_status[c] = "fail" if fails else "pass"
         rows = []
+        judged = "status" in runs and "verdict_passed" in runs
         for rec in runs.to_dict(orient="records"):
             c = str(rec["controller"])
-            fails = ["diverged"] if bool(rec.get("diverged", False)) else []
-            if not fails:
+            if judged:
+                kind = failure_kind(str(rec["status"]), bool(rec["verdict_passed"]))
+                fails = [f"verdict {kind}"] if kind and kind not in self.allowed_verdicts else []
+                # a diverged run has no metrics to check (unless divergence is allowed)
+                skip_limits = kind == "diverged" and bool(fails)
+            else:
+                fails = ["diverged"] if bool(rec.get("diverged", False)) else []
+                skip_limits = bool(fails)
+            if not skip_limits:
                 for key, bound in run_limits.items():
                     col, sense, unit = RUN_LIMITS[key]
                     if _violates(rec[col], bound, sense):
                         fails.append(f"{key} ({_fmt(rec[col], bound, sense, unit)})")
             fails += margin_fail.get(c, [])
             rows.append({"controller": c, "scenario_id": str(rec["scenario_id"]),
-                         "kind": rec.get("kind"), "passed": not fails,
-                         "failed_limits": "; ".join(fails)})
-        table = pd.DataFrame(rows, columns=["controller", "scenario_id", "kind", "passed",
-                                            "failed_limits"])
+                         "kind": rec.get("kind"), "status": rec.get("status") if judged else None,
+                         "passed": not fails, "failed_limits": "; ".join(fails),
+                         "verdict_failures": (rec.get("verdict_failures") or "") if judged else ""})
+        table = pd.DataFrame(rows, columns=["controller", "scenario_id", "kind", "status", "passed",
+                                            "failed_limits", "verdict_failures"])
+        counts = verdict_counts(runs).set_index("controller") if judged else None
         summary = []
         for c in controllers:
             sub = table[table["controller"] == c]
             names = sorted({f.split(" (")[0] for cell in sub["failed_limits"] if cell
                             for f in cell.split("; ")})
-            summary.append({"controller": c, "n_runs": len(sub), "n_failed": int((~sub["passed"]).sum()),
-                            "passed": bool(sub["passed"].all()), "margins": margin_status[c],
-                            "failed_limits": ", ".join(names),
-                            "worst_scenarios": ", ".join(sub.loc[~sub["passed"], "scenario_id"][:5])})
+            row = {"controller": c, "n_runs": len(sub), "n_failed": int((~sub["passed"]).sum()),
+                   "passed": bool(sub["passed"].all()), "margins": margin_status[c],
+                   "failed_limits": ", ".join(names),
+                   "failed_scenarios": ", ".join(sub.loc[~sub["passed"], "scenario_id"])}
+            for k in (*STATUSES, "command_chatter"):
+                row[k] = int(counts.loc[c, k]) if counts is not None and c in counts.index else None
+            summary.append(row)
         by_controller = pd.DataFrame(summary, columns=["controller", "n_runs", "n_failed", "passed",
-                                                       "margins", "failed_limits", "worst_scenarios"])
+                                                       "margins", "failed_limits", *STATUSES,
+                                                       "command_chatter", "failed_scenarios"])
         return SpecResult(self, bool(table["passed"].all()) if len(table) else True, table,
                           by_controller)
 
@@ -206,12 +244,16 @@ class SpecResult:
     passed : bool
         Every row passed (True for an empty table).
     table : DataFrame
-        One row per (controller, scenario): ``passed`` and ``failed_limits`` (each failing
-        limit with value and bound, ``"; "``-separated, ``"diverged"`` for a diverged run).
+        One row per (controller, scenario): ``status`` (the verdict, None without verdicts),
+        ``passed``, ``failed_limits`` (``"verdict <kind>"`` for a failed verdict not allowed,
+        then each failing limit with value and bound, ``"; "``-separated; ``"diverged"`` for a
+        diverged run) and the verdict's own ``verdict_failures``.
     by_controller : DataFrame
         Per controller: ``n_runs``, ``n_failed``, ``passed``, ``margins`` ("pass", "fail",
         "n/a" without a linear loop, "none" without margin limits), the names of the failing
-        limits and the first failing scenarios.
+        limits (``verdict <kind>`` for failed verdicts), the count of runs per verdict status
+        and of settled runs with command chatter (None without verdicts), and the ids of
+        every failed scenario.
     """
 
     spec: Specification

@@ -9,9 +9,13 @@
 default), runs each unchanged on each scenario's nonlinear plant (:mod:`tlw.report.scenarios`)
 in parallel (:mod:`tlw.report.runner_pool`: local processes, or a Dask cluster), keeps one
 result file per run in ``workdir`` (a rerun resumes) and returns a :class:`StudyResult`: the
-runs table, traces of the nominal and corner runs, the nominal loops' margins, and the
-settings (definition, seeds, parameter values, software versions, assumptions). The same
-definition and model give the same numbers, in every execution mode.
+runs table with the verdict of every run (:func:`tlw.design.verdict.judge`), traces of the
+nominal and corner runs and of each controller's worst runs over the whole study
+(:mod:`tlw.report.verdicts`), the worst run of each controller repeated and recorded as
+stand data (:mod:`tlw.report.worst`), the nominal loops' margins, and the settings
+(definition, seeds, parameter values, the identified-parameter distribution and its
+rejections, software versions, assumptions). The same definition and model give the same
+numbers, in every execution mode.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import math
 import platform
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -36,20 +40,26 @@ import scipy
 import tlw
 from tlw.design.evaluate import controller_margins
 from tlw.design.plant_model import DesignModel, design_model_from_plant
+from tlw.design.verdict import judge
 from tlw.plant.params import load_params, params_to_dict
 
 from .runner_pool import (METRIC_COLUMNS, Task, TaskContext, design_controller, execute,
-                          model_token, read_record)
+                          model_token, read_record, simulate)
 from .scenarios import (DEFAULT_RANGES, MAX_VARIED, RANGE_KEYS, ScenarioSpec, StudyDefinition,
-                        StudyError, plant_for, scenarios)
+                        StudyError, identified_distribution, plant_for, scenarios)
+from .verdicts import VERDICT_COLUMNS, failed_runs, verdict_counts, worst_runs
+from .worst import stand_record
 
-__all__ = ["RUN_COLUMNS", "StudyResult", "run_study", "StudyDefinition", "ScenarioSpec",
+__all__ = ["RUN_COLUMNS", "N_WORST_TRACES", "StudyResult", "run_study", "StudyDefinition", "ScenarioSpec",
            "StudyError", "scenarios", "plant_for", "RANGE_KEYS", "MAX_VARIED", "DEFAULT_RANGES"]
 
 #: The columns of ``StudyResult.runs`` (identified draws follow as ``identified_<name>``).
 RUN_COLUMNS = ("controller", "scenario_id", "kind", "payload_kg", "mass_factor",
                "external_force_N", "supply_pressure_Pa", "coulomb_friction_N",
-               "viscous_friction_N_s_per_m", "noise_scale", "seed", *METRIC_COLUMNS, "diverged")
+               "viscous_friction_N_s_per_m", "noise_scale", "seed", *METRIC_COLUMNS, "diverged",
+               *VERDICT_COLUMNS)
+#: How many worst runs of each controller keep their trace in ``StudyResult.traces``.
+N_WORST_TRACES = 3
 
 ASSUMPTIONS = (
     "Each controller is designed once from the nominal design model and runs unchanged on "
@@ -57,11 +67,16 @@ ASSUMPTIONS = (
     "The load mass varies the inflated mass on the stroke at mid-stroke (payload at D, or the "
     "link inertia below the nominal mass); the external force is a static rod force.",
     "Scenarios: the nominal plant, all corners of the box of varied quantities, a grid, and "
-    "Monte-Carlo draws uniform in the box (plus the identified parameters drawn from the "
-    "model file's covariance, non-positive draws rejected).",
+    "Monte-Carlo draws uniform in the box (plus the identified parameters of a grey-box model "
+    "file drawn from their estimated distribution in the log scale the fit estimated it in, "
+    "draws the plant refuses rejected and drawn again, a bounded number of times).",
     "Each scenario has its own measurement-noise seed; the noise sigmas scale with noise_scale.",
-    "A run is 'diverged' when the plant integration fails or the stroke is not finite; its "
-    "metrics are NaN.",
+    "Every run gets the verdict of tlw.design.verdict.judge on its trajectory (settled, "
+    "limit_cycle, end_stop, diverged, not_settled; passed only when settled without command "
+    "chatter or end-stop contact); 'diverged' is that verdict, and a run whose plant "
+    "integration failed has NaN metrics.",
+    "The worst runs of a controller are taken over every run (nominal, corners, grid, Monte "
+    "Carlo): the most severe verdict first, then failed before passed, then the largest IAE.",
     "Margins are those of the nominal linear loop broken at the plant input, for controllers "
     "with a linear law; None otherwise.",
 )
@@ -106,18 +121,30 @@ class StudyResult:
         names; metrics NaN for a diverged run), controllers in the definition's order, then
         the scenarios in :func:`scenarios` order.
     traces : mapping controller -> list of (scenario_id, time_s, stroke_m, reference_m)
-        The nominal and corner runs (arrays (n,), every k-th sample, [s] and [m]).
+        The nominal and corner runs and the controller's :data:`N_WORST_TRACES` worst runs
+        of the whole study (arrays (n,), every k-th sample, [s] and [m]), in study order.
     margins : mapping controller -> dict or None
         :meth:`tlw.design.metrics.Margins.to_dict` of the nominal loop, None without a linear law.
     settings : mapping
         ``definition``, ``seeds``, ``params``, ``design_model``, ``rtol``, ``versions``,
-        ``assumptions``, ``controllers`` (their ``describe()``) and ``execution`` (timing).
+        ``assumptions``, ``controllers`` (their ``describe()``), ``identified`` (the drawn
+        distribution and its rejections, None without a model file), ``worst_runs`` and
+        ``execution`` (timing).
+    worst : mapping controller -> list of scenario ids
+        The worst runs of each controller over every run, worst first
+        (:func:`tlw.report.verdicts.worst_runs`).
+    worst_records : mapping controller -> StandData
+        The worst run of each controller repeated and recorded as the stand would have
+        (:func:`tlw.report.worst.stand_record`); not part of the JSON (empty after
+        :meth:`from_json`).
     """
 
     runs: pd.DataFrame
     traces: Mapping[str, list]
     margins: Mapping[str, dict | None]
     settings: Mapping[str, Any]
+    worst: Mapping[str, list] = field(default_factory=dict)
+    worst_records: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.runs, pd.DataFrame):
@@ -125,7 +152,7 @@ class StudyResult:
         missing = [c for c in ("controller", "scenario_id") if c not in self.runs]
         if missing:
             raise StudyError(f"runs: expected the columns {missing}")
-        for name in ("traces", "margins", "settings"):
+        for name in ("traces", "margins", "settings", "worst", "worst_records"):
             object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
     @property
@@ -140,7 +167,10 @@ class StudyResult:
                 "traces": {c: [{"scenario_id": sid, "time_s": _clean(t), "stroke_m": _clean(y),
                                 "reference_m": _clean(r)} for sid, t, y, r in tr]
                            for c, tr in self.traces.items()},
-                "margins": _clean(dict(self.margins)), "settings": _clean(dict(self.settings))}
+                "margins": _clean(dict(self.margins)), "settings": _clean(dict(self.settings)),
+                "worst": {c: list(v) for c, v in self.worst.items()},
+                "verdicts": _clean(verdict_counts(self.runs).to_dict(orient="records")),
+                "failures": _clean(failed_runs(self.runs).to_dict(orient="records"))}
 
     def to_json(self, indent: int | None = None) -> str:
         """The whole result as JSON text (see :meth:`to_dict`)."""
@@ -163,7 +193,41 @@ class StudyResult:
         traces = {c: [(d["scenario_id"], np.array(d["time_s"], float), np.array(d["stroke_m"], float),
                        np.array(d["reference_m"], float)) for d in tr]
                   for c, tr in data["traces"].items()}
-        return cls(runs, traces, _unclean(data["margins"]), data["settings"])
+        for col in ("diverged", "verdict_passed"):
+            if col in runs:
+                runs[col] = runs[col].astype(bool)
+        return cls(runs, traces, _unclean(data["margins"]), data["settings"],
+                   data.get("worst") or {})
+
+
+def _same(a, b) -> bool:
+    a, b = (math.nan if v is None else float(v) for v in (a, b))
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _repeat_worst(ctx: TaskContext, name: str, candidates: list[ScenarioSpec],
+                  runs: pd.DataFrame) -> tuple[dict, Any]:
+    """Repeat the worst run of a controller that leaves a trajectory (the first candidate
+    unless the runner raised on it) and record it; (info, StandData or None)."""
+    info: dict[str, Any] = {"scenario_id": None, "without_trajectory": []}
+    for spec in candidates:
+        row = runs.loc[(runs["controller"] == name) & (runs["scenario_id"] == spec.scenario_id)].iloc[0]
+        sim = simulate(ctx, name, spec)
+        if sim.result is None or sim.result.time_s.size < 3:
+            info["without_trajectory"].append(spec.scenario_id)
+            continue
+        verdict = judge(sim.result)
+        complete = not sim.failure and bool(np.all(np.isfinite(sim.result.stroke_m)))
+        iae = sim.result.step_metrics(step_time_s=sim.scenario.step_time_s).iae if complete else None
+        reproduced = verdict.status == row["status"] and _same(iae, row["iae"])
+        meta = {"controller": name, "scenario_id": spec.scenario_id, "kind": spec.kind,
+                "scenario_values": dict(spec.values), "identified": dict(spec.identified),
+                "status": verdict.status, "verdict": verdict.to_dict(),
+                "reproduced": bool(reproduced), "study_fingerprint": ctx.fingerprint}
+        info.update({"scenario_id": spec.scenario_id, "status": verdict.status,
+                     "reproduced": bool(reproduced)})
+        return info, stand_record(sim.result, sim.plant, meta)
+    return info, None
 
 
 def _margins(controller, dm: DesignModel) -> dict | None:
@@ -179,13 +243,14 @@ def _versions() -> dict[str, str]:
 
 def _fingerprint(definition: StudyDefinition, token: str, rtol: float) -> str:
     text = json.dumps({"definition": definition.to_dict(), "model": token, "rtol": rtol,
-                       "format": 1}, sort_keys=True)
+                       "format": 2}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def run_study(definition: StudyDefinition, *, design_model: DesignModel | None = None,
               workdir: str | Path | None = None, n_workers: int | None = None,
-              scheduler: Any = None, progress: bool = True, rtol: float = 1e-7) -> StudyResult:
+              scheduler: Any = None, progress: bool = True, rtol: float = 1e-7,
+              keep_worst: bool = True) -> StudyResult:
     """Run a robustness study (see the module docstring).
 
     Parameters
@@ -205,6 +270,9 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
         A progress bar on stderr.
     rtol : float
         Relative tolerance of the plant integrator.
+    keep_worst : bool
+        Repeat the worst run of each controller here and keep it as a stand-data record
+        (``StudyResult.worst_records``); one more run per controller.
     """
     if not isinstance(definition, StudyDefinition):
         raise StudyError(f"definition: expected a StudyDefinition, got {type(definition).__name__}")
@@ -212,7 +280,8 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
     dm = design_model_from_plant(load_params()) if design_model is None else design_model
     if not isinstance(dm, DesignModel):
         raise StudyError(f"design_model: expected a DesignModel, got {type(dm).__name__}")
-    specs = scenarios(definition)
+    dist = identified_distribution(definition) if definition.n_montecarlo else None
+    specs = scenarios(definition, distribution=dist)
     token = model_token(dm)
     scenario = definition.scenario.settings()
     scenario.pop("reference")
@@ -236,7 +305,7 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
     finally:
         if tmp is not None:
             tmp.cleanup()
-    rows, traces = [], {name: [] for name in definition.controllers}
+    rows, all_traces = [], {}
     for name in definition.controllers:
         for spec in specs:
             rec = records[(name, spec.scenario_id)]
@@ -245,15 +314,31 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
             rows.append(rec["row"])
             if rec["trace"] is not None:
                 tr = rec["trace"]
-                traces[name].append((spec.scenario_id, np.array(tr["time_s"]),
-                                     np.array(tr["stroke_m"]), np.array(tr["reference_m"])))
+                all_traces[(name, spec.scenario_id)] = (
+                    spec.scenario_id, np.array(tr["time_s"], dtype=float),
+                    np.array([math.nan if v is None else v for v in tr["stroke_m"]], dtype=float),
+                    np.array(tr["reference_m"], dtype=float))
     runs = pd.DataFrame(rows)
     for col in METRIC_COLUMNS:
         runs[col] = pd.to_numeric(runs[col]).astype(float)
-    runs["diverged"] = runs["diverged"].astype(bool)
+    for col in ("diverged", "verdict_passed"):
+        runs[col] = runs[col].astype(bool)
     runs["seed"] = runs["seed"].astype(np.int64)
     extra = [c for c in runs.columns if c not in RUN_COLUMNS]
     runs = runs[[*RUN_COLUMNS, *extra]]
+    worst = worst_runs(runs, N_WORST_TRACES)
+    traces = {name: [all_traces[(name, s.scenario_id)] for s in specs
+                     if (name, s.scenario_id) in all_traces
+                     and (s.kind in ("nominal", "corner") or s.scenario_id in worst[name])]
+              for name in definition.controllers}
+    by_id = {s.scenario_id: s for s in specs}
+    worst_records, worst_info = {}, {}
+    if keep_worst:
+        for name in definition.controllers:
+            info, data = _repeat_worst(ctx, name, [by_id[sid] for sid in worst[name]], runs)
+            worst_info[name] = info
+            if data is not None:
+                worst_records[name] = data
     settings = {
         "definition": definition.to_dict(),
         "seeds": {"study": definition.seed, "nominal_noise": int(definition.scenario.seed),
@@ -263,9 +348,11 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
         "sample_time_s": dm.sample_time_s, "rtol": float(rtol), "versions": _versions(),
         "assumptions": list(ASSUMPTIONS),
         "controllers": {n: _clean(c.describe()) for n, c in designed.items()},
+        "identified": None if dist is None else dist.describe(),
+        "worst_runs": worst_info,
         "execution": {"mode": "dask" if scheduler is not None else
                       ("in-process" if n_workers == 1 else "processes"),
                       "n_runs": len(tasks), "n_computed": n_run, "n_reused": len(tasks) - n_run,
                       "elapsed_s": time.perf_counter() - t_start, "fingerprint": ctx.fingerprint},
     }
-    return StudyResult(runs, traces, margins, settings)
+    return StudyResult(runs, traces, margins, settings, worst, worst_records)

@@ -184,8 +184,17 @@ def test_tiny_study_table(local_run):
     nominal = runs[runs["kind"] == "nominal"]
     assert (nominal["mass_factor"] == 1.0).all() and (nominal["seed"] == 0).all()
     assert set(res.traces) == {"pi", "lqr"}
-    assert [t[0] for t in res.traces["pi"]] == ["nominal", "corner-00", "corner-01", "corner-02",
-                                                "corner-03"]
+    assert set(runs["status"]) <= {"settled", "limit_cycle", "end_stop", "diverged", "not_settled"}
+    # traces: the nominal and corner runs, and each controller's worst runs of the whole study
+    for name in ("pi", "lqr"):
+        ids = [t[0] for t in res.traces[name]]
+        assert ids[:5] == ["nominal", "corner-00", "corner-01", "corner-02", "corner-03"]
+        assert set(res.worst[name]) <= set(ids) and len(res.worst[name]) == 3
+        assert set(ids) - set(res.worst[name]) <= {"nominal", "corner-00", "corner-01",
+                                                   "corner-02", "corner-03"}
+        # the worst run was repeated for its stand-data record and gave the same numbers
+        assert res.settings["worst_runs"][name]["reproduced"]
+        assert res.worst_records[name].metadata["scenario_id"] == res.worst[name][0]
     assert res.margins["pi"]["phase_margin_deg"] > 0
     s = res.settings
     assert s["definition"] == TINY.to_dict() and "numpy" in s["versions"]

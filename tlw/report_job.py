@@ -17,6 +17,7 @@ from tlw.report.html import write_report
 from tlw.report.scenarios import StudyDefinition, StudyError
 from tlw.report.spec import Specification
 from tlw.report.study import run_study
+from tlw.report.worst import worst_file_name
 
 __all__ = ["run_report", "DEFAULT_SPEC"]
 
@@ -61,9 +62,11 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
     atomic_write_group({out / "runs.csv": study.to_csv(), out / "runs.json": study.to_json(),
                         out / "spec.json": json.dumps(result.to_dict(), indent=1, default=str) + "\n"},
                        force=force)
-    by = result.by_controller
+    worst = [str(out / worst_file_name(c)) for c in definition.controllers
+             if (out / worst_file_name(c)).exists()]
     lines = [f"robustness report: {out / 'report.html'} ({len(study.runs)} runs); specification "
              f"{spec.name}: {'PASSED' if result.passed else 'FAILED'}"]
-    lines.append(by.to_string(index=False) if hasattr(by, "to_string") else str(by))
+    lines += result.summary().splitlines()[1:]
+    lines.append(f"  worst run of each controller as stand data: {', '.join(worst)}")
     return {"passed": bool(result.passed), "report": str(out / "report.html"), "runs": len(study.runs),
-            "files": [str(t) for t in targets], "text": "\n".join(lines)}
+            "files": [str(t) for t in targets] + worst, "text": "\n".join(lines)}

@@ -1,0 +1,8 @@
+"""The error type of the report layer's studies (a small module so that every study module
+can raise it without importing the others)."""
+
+__all__ = ["StudyError"]
+
+
+class StudyError(ValueError):
+    """A study definition or a study run that cannot be used; the message names the key."""
