@@ -7,14 +7,17 @@ Each sample the controller
    filter runs on the design model augmented with a constant disturbance ``d`` -- at the
    plant input [V] (default) or at its output [m] (Pannocchia & Rawlings, AIChE J. 49(2),
    2003; Maeder, Borrelli & Morari, Automatica 45(10), 2009);
-2. computes the target ``(x_s, u_s)`` of the reference, clipped to the stroke limits, from the
-   steady-state equations with the estimated ``d`` (the offset-free target, Muske & Badgwell,
-   J. Process Control 12, 2002); or, with ``offset_free="integral"``, augments the
-   prediction with the integral of the tracking error instead (no disturbance state);
+2. computes the target ``(x_s, u_s)`` of the reference -- clipped to the stroke limits, then
+   moved towards along a profile of limited speed and acceleration (``move_limits``, see
+   :class:`MPC`) -- from the steady-state equations with the estimated ``d`` (the
+   offset-free target, Muske & Badgwell, J. Process Control 12, 2002); or, with
+   ``offset_free="integral"``, augments the prediction with the integral of the tracking
+   error instead (no disturbance state);
 3. solves the QP over ``horizon`` samples for the input sequence and applies its first
    element: cost ``Q_output (y - r)^2 + Q_velocity (dy/dt)^2 + R_rate (du)^2 + R_input
    (u - u_s)^2`` with a terminal cost (the Riccati cost-to-go by default, so that without
-   active constraints the MPC is the LQ regulator); hard input and input-rate limits; soft
+   active constraints the MPC is the LQ regulator); a hard input limit and, where the valve
+   needs one, a hard input-rate limit (``rate_limit_V_per_sample``, see :class:`MPC`); soft
    stroke limits (one slack [m] over the horizon, penalised ``slack_weights = (L1, L2)``:
    the L1 weight makes the penalty exact, Kerrigan & Maciejowski, CDC 2000), checked over
    the horizon and a 200-sample look-ahead on the LQ law's prediction -- 20 samples at
@@ -67,9 +70,13 @@ from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matr
                                cvxpy_problem, dense_qp, kalman_gain, prediction_model,
                                solve_dual_active_set, target_map)
 from tlw.design.plant_model import DesignModel
+from tlw.plant.layout import pack
+from tlw.plant.mechanics import GRAVITY_M_PER_S2, stroke_geometry
+from tlw.plant.params import PlantParams
 
-__all__ = ["MPC", "KalmanSettings", "SOLVERS", "ACTIVE_SET_SETTINGS", "OSQP_SETTINGS",
-           "CVXPY_SETTINGS"]
+__all__ = ["MPC", "KalmanSettings", "MoveLimits", "plant_move_limits",
+           "valve_rate_limit_V_per_sample", "SOLVERS",
+           "ACTIVE_SET_SETTINGS", "OSQP_SETTINGS", "CVXPY_SETTINGS"]
 
 SOLVERS = ("active-set", "osqp-direct", "cvxpy")
 #: Settings of the direct OSQP path (any can be overridden with ``solver_settings``).
@@ -117,6 +124,107 @@ class KalmanSettings:
                 raise DesignError(f"{name}: expected a positive number, got {v}")
 
 
+@dataclass(frozen=True)
+class MoveLimits:
+    """Speed and acceleration of the reference profile the MPC tracks (see :class:`MPC`).
+
+    Parameters
+    ----------
+    velocity_m_per_s : float
+        Largest speed of the profile [m/s].
+    acceleration_m_per_s2 : float
+        Largest acceleration and deceleration of the profile [m/s^2].
+    """
+
+    velocity_m_per_s: float
+    acceleration_m_per_s2: float
+
+    def __post_init__(self) -> None:
+        for name in ("velocity_m_per_s", "acceleration_m_per_s2"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not (
+                    math.isfinite(v) and v > 0):
+                raise DesignError(f"MoveLimits.{name}: expected a positive number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+
+def plant_move_limits(params: PlantParams, fraction: float = 0.5) -> MoveLimits:
+    """``fraction`` of what the valve and cylinder can do at full opening, anywhere on the stroke.
+
+    Speed: the no-load steady speed at full opening of the slower direction, from the
+    square-root law of the paper's eq 23 through the two metering edges: extending
+    ``v^2 = p A1 / (R1 A1^3 + R4 A2^3)``, retracting ``v^2 = p A2 / (R3 A2^3 + R2 A1^3)``
+    (3.0 and 1.2 m/s for the paper's valve). Acceleration: at each stroke, the smaller of the
+    forces the supply pressure gives each way -- ``p A1 - L`` (accelerating an extension,
+    braking a retraction) and ``p A2 + L`` (the reverse) -- less the Coulomb friction, over
+    the stroke-equivalent mass ``I_s + (I_0 + m_D l_CD^2) k3^2``, with ``L`` the static load
+    against extension (the gravity moment and the payload's weight through
+    ``k3 = 1/(l_BC sin phi)``, eq 14, and the external force); the least over the stroke
+    (5.0 m/s^2 for the paper's plant, at the shortest stroke).
+
+    Parameters
+    ----------
+    params : PlantParams
+    fraction : float
+        In (0, 1].
+
+    Returns
+    -------
+    MoveLimits
+    """
+    f = float(fraction)
+    if not (0.0 < f <= 1.0):
+        raise DesignError(f"fraction: expected a number in (0, 1], got {fraction}")
+    cyl, valve, g = params.cylinder, params.valve, params.geometry
+    a1, a2, p_s = cyl.area_1_m2, cyl.area_2_m2, params.supply.supply_pressure_Pa
+    v_ext = math.sqrt(p_s * a1 / (valve.open_resistance_1_Pa_s2_per_m6 * a1 ** 3
+                                  + valve.open_resistance_4_Pa_s2_per_m6 * a2 ** 3))
+    v_ret = math.sqrt(p_s * a2 / (valve.open_resistance_3_Pa_s2_per_m6 * a2 ** 3
+                                  + valve.open_resistance_2_Pa_s2_per_m6 * a1 ** 3))
+    pv = pack(params)
+    strokes = np.linspace(g.stroke_min_m, g.stroke_max_m, 49)
+    geo = np.array([stroke_geometry(s, pv) for s in strokes])       # (k1, k3, dk3, cos a3)
+    k3, cos_a3 = geo[:, 1], geo[:, 3]
+    m_d = params.load.payload_kg
+    load = (k3 * (params.link.gravity_moment_N_m - m_d * GRAVITY_M_PER_S2 * g.l_cd_m * cos_a3)
+            + params.load.external_force_N)
+    force = np.minimum(p_s * a1 - load, p_s * a2 + load) - cyl.coulomb_friction_N
+    if np.min(force) <= 0:
+        raise DesignError(f"params: expected the supply pressure to move the load along the "
+                          f"stroke, got {np.min(force):.4g} N to spare")
+    mass = cyl.piston_mass_kg + (params.link.inertia_kg_m2 + m_d * g.l_cd_m ** 2) * k3 ** 2
+    return MoveLimits(f * min(v_ext, v_ret), f * float(np.min(force / mass)))
+
+
+_PLANT_ORDER = {"none": 4, "first": 5, "second": 6}   # states of the plant's linearisation
+
+
+def valve_rate_limit_V_per_sample(design_model: DesignModel) -> float | None:
+    """The command-rate limit the valve needs [V per sample], or None (see :class:`MPC`).
+
+    None when the valve follows the command at once (``spool_model = "none"``, the paper's
+    valve) or when the design model carries the spool's states (it has as many states as the
+    plant's linearisation with that spool model), so that the MPC predicts the spool's lag
+    itself. Otherwise the spool's own full-scale slew: the largest change of its opening in
+    one sample after a full-range command step (``2 command_max_V``), from its first- or
+    second-order model -- 3.6 V per 1 ms sample for the 5 ms first-order spool, 2.3 V for the
+    250 rad/s, 0.7 damping second-order one. A command changing faster is not followed by the
+    valve, and the MPC's model, which lacks the spool, would mispredict it.
+    """
+    valve = design_model.params.valve
+    spool = valve.spool_model
+    if spool == "none" or design_model.sys_d.nstates >= _PLANT_ORDER[spool]:
+        return None
+    if spool == "first":
+        lag = control.tf([1.0], [valve.spool_time_constant_s, 1.0])
+    else:
+        w, z = valve.spool_natural_frequency_rad_per_s, valve.spool_damping_ratio
+        lag = control.tf([w * w], [1.0, 2.0 * z * w, w * w])
+    step = control.step_response(control.c2d(control.ss(lag), design_model.sample_time_s, "zoh"),
+                                 T=np.arange(4000) * design_model.sample_time_s).outputs.reshape(-1)
+    return float(2.0 * valve.command_max_V * np.max(np.diff(np.r_[0.0, step])))
+
+
 def _positive(name: str, value: float, *, zero_ok: bool = True) -> float:
     v = float(value)
     if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
@@ -138,13 +246,14 @@ class MPC(Controller):
     Q_output : float
         Weight of the stroke error [1/m^2].
     Q_velocity : float
-        Weight of the stroke rate [s^2/m^2] (damps the approach; 0 for none).
+        Weight of the stroke rate [s^2/m^2] (damps the approach; 0 for none; see Notes).
     R_rate, R_input : float
         Weights of the input's change per sample and of its distance to the target [1/V^2].
     command_limit_V : float or None
         Command limit [V]; None: the valve's (10 V).
-    rate_limit_V_per_sample : float or None
-        Hard limit of the input's change per sample [V]; None: none.
+    rate_limit_V_per_sample : "valve", float or None
+        Hard limit of the input's change per sample [V]; None: none; ``"valve"``: what the
+        valve needs (:func:`valve_rate_limit_V_per_sample`, see Notes).
     stroke_limits_m : (float, float) or None
         Soft limits of the stroke [m]; None: the plant's stroke range; an infinite bound drops
         its rows, ``(-inf, inf)`` all of them.
@@ -173,6 +282,10 @@ class MPC(Controller):
         :data:`CVXPY_SETTINGS` (a cvxpy ``"solver"`` other than Clarabel starts from none).
     unconstrained_shortcut : bool
         On the condensed paths, skip the solver when the unconstrained minimiser is feasible.
+    move_limits : "plant", MoveLimits or None
+        Speed and acceleration of the profile along which the target moves to the (clipped)
+        reference; ``"plant"``: :func:`plant_move_limits` of the design model's parameters;
+        None: the target jumps to the reference (see Notes).
 
     Attributes
     ----------
@@ -183,16 +296,60 @@ class MPC(Controller):
         ``"fallback (<solver status>): shifted plan | clipped LQ"``.
     estimate_ : dict
         The last sample's QP input [V] (before the dead-zone compensation), state estimate
-        and target (the design model's coordinates), disturbance, clipped reference [m].
+        and target (the design model's coordinates), disturbance, the profile's stroke [m]
+        and speed [m/s] (``reference_m``, ``reference_m_per_s``), the clipped reference
+        (``goal_m``) [m].
     model_, qp_ : the prediction model and the condensed QP (:mod:`tlw.design.mpc_qp`).
+
+    Notes
+    -----
+    **Large moves.** The model is the plant linearised at the centred valve at mid-stroke: it
+    knows neither the square-root flow law (eq 23), nor the bounds of the chamber pressures
+    (cavitation, about the supply pressure), nor the change of the stroke-equivalent mass
+    along the stroke (eq 14). Handed a 0.3 m step as a step, the QP opens the valve fully
+    (1.8 m/s after 0.2 s) and plans to brake with pressures the chambers cannot reach; the
+    input-disturbance estimate winds up to 15 V while the axis fails to follow, the stroke
+    overshoots by 64 mm (21 %), and a 0.55 m step or a move to 20 mm from an end hits the
+    end stop (2.601 m). Tighter or harder stroke limits cannot help: the rows are predicted by
+    a model that brakes too well, and the 200-sample look-ahead is the unconstrained LQ
+    law's. So the target moves to the reference along a profile the plant can follow at every
+    stroke: at most half the full-opening speed of the slower direction and half the least
+    acceleration the supply pressure gives against the static load anywhere on the stroke
+    (:func:`plant_move_limits`; 0.60 m/s and 2.5 m/s^2 for the paper's plant), so that the
+    valve keeps half its opening for corrections, the pressures keep off their bounds and
+    the linear model stays valid along the move. The stroke rows stay in the QP (the goal is
+    clipped to them) as a safety net. ``Q_velocity = 150`` damps the approach; it also ends
+    the friction limit cycle (0.18 mm peak-to-peak at about 4 Hz, the hydraulic resonance,
+    at rest against the Coulomb friction) that ``Q_velocity = 10`` left, at the price of a
+    slower 10 mm step (settled within 2 % in 0.55 s). Measured on the nonlinear plant
+    (:mod:`tlw.design.large_moves`): steps of 0.3 and 0.55 m and moves to 20 mm from either
+    end reach the target within 0.1 mm in 1.4-1.9 s, overshoot under 0.01 mm, no end-stop
+    contact, and settle. The profile is a nonlinear prefilter of the reference (it starts
+    at rest at the first measured stroke); :meth:`controller_ss` is the law from the measured
+    stroke, and ``move_limits=None`` hands the reference to the target unshaped.
+
+    **Rate limit.** A hard limit on the command's change per sample is needed only where the
+    valve cannot follow the command and the model does not know it. The paper's valve
+    (``spool_model = "none"``) follows at once. A spool with dynamics -- 5 ms first order
+    (32 Hz) or 250 rad/s second order (40 Hz) in ``[valve]`` -- moves its opening by at most
+    3.6 or 2.3 V-equivalent per 1 ms sample even after a full-range command step, and the
+    plant's linearisation carries its states, so the MPC predicts that lag itself. With the
+    move profile the largest command change is about 0.7 V per sample (1.4 V with the
+    second-order spool), mostly the dead-zone inverse crossing zero. The 12-bit DAC's step
+    (20 V / 4096 = 4.9 mV) is far below any useful rate limit, so it neither needs nor
+    constrains one (runs with the DAC's rounding give the same figures). The default
+    ``"valve"`` is therefore None for the paper's valve and for a model that carries the
+    spool, and the spool's full-scale slew per sample for a model that lacks a spool the
+    valve has (an identified command-to-stroke model, say), which must not command changes
+    the valve does not follow. ``R_rate`` penalises smaller changes in every case.
     """
 
     name = "mpc"
 
     def __init__(self, design_model: DesignModel, *, horizon: int = 20, Q_output: float = 1e4,
-                 Q_velocity: float = 10.0, R_rate: float = 1e-2, R_input: float = 1e-2,
+                 Q_velocity: float = 150.0, R_rate: float = 1e-2, R_input: float = 1e-2,
                  command_limit_V: float | None = None,
-                 rate_limit_V_per_sample: float | None = None,
+                 rate_limit_V_per_sample: float | str | None = "valve",
                  stroke_limits_m: tuple[float, float] | None = None,
                  slack_weights: tuple[float, float] = (1e6, 1e9),
                  stroke_lookahead_samples: int = 200, terminal_cost: str = "dare",
@@ -200,7 +357,8 @@ class MPC(Controller):
                  observer: KalmanSettings | None = None, dead_zone: bool = True,
                  solver: str = "active-set", warm_start: bool = True,
                  operating_stroke_m: float | None = None, solver_settings: dict | None = None,
-                 unconstrained_shortcut: bool = True) -> None:
+                 unconstrained_shortcut: bool = True,
+                 move_limits: MoveLimits | str | None = "plant") -> None:
         if not isinstance(design_model, DesignModel):
             raise DesignError(f"design_model: expected a DesignModel, got {type(design_model).__name__}")
         limit = design_model.command_limit_V if command_limit_V is None else command_limit_V
@@ -221,6 +379,11 @@ class MPC(Controller):
             self.weights["Q_integral"] = _positive("Q_integral", Q_integral, zero_ok=False)
         if self.weights["R_rate"] + self.weights["R_input"] <= 0:
             raise DesignError("R_rate, R_input: expected at least one positive input weight, got 0, 0")
+        if isinstance(rate_limit_V_per_sample, str):
+            if rate_limit_V_per_sample != "valve":
+                raise DesignError(f"rate_limit_V_per_sample: expected 'valve', a number or None, "
+                                  f"got {rate_limit_V_per_sample!r}")
+            rate_limit_V_per_sample = valve_rate_limit_V_per_sample(design_model)
         self.rate_limit_V = (None if rate_limit_V_per_sample is None else _positive(
             "rate_limit_V_per_sample", rate_limit_V_per_sample, zero_ok=False))
         g = design_model.params.geometry
@@ -250,6 +413,12 @@ class MPC(Controller):
                               f"got {self.command_limit_V}")
         self.warm_start, self.unconstrained_shortcut = bool(warm_start), bool(unconstrained_shortcut)
         self.operating_stroke_m = operating_stroke_m
+        if isinstance(move_limits, str) and move_limits == "plant":
+            move_limits = plant_move_limits(design_model.params)
+        if move_limits is not None and not isinstance(move_limits, MoveLimits):
+            raise DesignError(f"move_limits: expected 'plant', a MoveLimits or None, got "
+                              f"{move_limits!r}")
+        self.move_limits = move_limits
         base = {"active-set": ACTIVE_SET_SETTINGS, "osqp-direct": OSQP_SETTINGS,
                 "cvxpy": CVXPY_SETTINGS}[solver]
         given = dict(solver_settings or {})
@@ -387,6 +556,8 @@ class MPC(Controller):
         self._xi = 0.0
         self._u_prev = 0.0
         self._y_op = self.operating_stroke_m
+        self._profile_m: float | None = None     # the reference profile [m] and its speed [m/s]
+        self._profile_m_per_s = 0.0
         self._plan: np.ndarray | None = None
         self._plan_age = 0
         self.fallbacks_ = 0
@@ -408,10 +579,11 @@ class MPC(Controller):
         self._x = self._x + self._gain[:n] * innov
         if self.offset_free == "disturbance":
             self._d += self._gain[n] * innov
-        # 2. target
+        # 2. target: the reference clipped to the stroke limits, through the move profile
         lo = self.stroke_limits_m[0] - self._y_op
         hi = self.stroke_limits_m[1] - self._y_op
-        r = min(max(reference_m - self._y_op, lo), hi)
+        goal = min(max(reference_m - self._y_op, lo), hi)
+        r, v = (goal, 0.0) if self.move_limits is None else self._advance_profile(goal, ydev)
         s = self._m_r * r + self._m_d * self._d
         us = s[n]
         z0 = np.empty(mdl.az.shape[0])
@@ -440,8 +612,31 @@ class MPC(Controller):
         self._u_prev = u
         self.estimate_ = {"input_V": u, "state": self._t * x_now, "disturbance": self._d,
                           "target_state": self._t * s[:n], "target_input_V": us,
-                          "reference_m": r + self._y_op, "integral_m_s": self._xi}
+                          "reference_m": r + self._y_op, "reference_m_per_s": v,
+                          "goal_m": goal + self._y_op, "integral_m_s": self._xi}
         return self._dzc(u)
+
+    def _advance_profile(self, goal: float, ydev: float) -> tuple[float, float]:
+        """One sample of the reference profile towards ``goal`` (deviations [m]): the speed
+        from which braking at the acceleration limit ends at the goal, capped by the speed
+        limit, reached at most at the acceleration limit; snapped onto the goal when within
+        one sample's braking (that sample's change of speed is at most twice the limit's).
+        Starts at rest at the first measured stroke."""
+        if self._profile_m is None:
+            self._profile_m, self._profile_m_per_s = ydev, 0.0
+        ts, acc = self.sample_time_s, self.move_limits.acceleration_m_per_s2
+        pos, vel = self._profile_m, self._profile_m_per_s
+        e = goal - pos
+        dv = acc * ts
+        # v (v + dv) / (2 acc) is the distance covered braking from v in steps of dv
+        v_stop = 0.5 * (math.sqrt(dv * dv + 8.0 * acc * abs(e)) - dv)
+        v_want = math.copysign(min(self.move_limits.velocity_m_per_s, v_stop), e)
+        vel += min(max(v_want - vel, -dv), dv)
+        pos += vel * ts
+        if abs(vel) <= dv and ((goal - pos) * e <= 0.0 or abs(goal - pos) <= dv * ts):
+            pos, vel = goal, 0.0
+        self._profile_m, self._profile_m_per_s = pos, vel
+        return pos, vel
 
     def _bounds(self, z0: np.ndarray, us: float, r: float, lo: float, hi: float):
         l, u, n_h = self._l, self._u, self.horizon
@@ -552,6 +747,7 @@ class MPC(Controller):
                 "stroke_m_soft": [lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None],
                 "stroke_lookahead_samples": self.stroke_lookahead_samples if self._stroke else 0,
                 "slack_weights_L1_L2": list(self.slack_weights)},
+            "move_limits": None if self.move_limits is None else asdict(self.move_limits),
             "dead_zone_V": self.dead_zone_V,
             "solver": self.solver, "solver_settings": dict(self.solver_settings),
             "warm_start": self.warm_start, "unconstrained_shortcut": self.unconstrained_shortcut,
@@ -559,3 +755,47 @@ class MPC(Controller):
             "operating_stroke_m": self._y_op, "steps": len(self.status_log_),
             "fallbacks": self.fallbacks_, "status_counts": dict(Counter(self.status_log_))})
         return out
+
+    def measurement_law(self) -> control.StateSpace:
+        """The UNCONSTRAINED law (no limit active, reference inside the stroke limits) at
+        ``sample_time_s``: inputs ``(reference_m, stroke_m, pressure_1_Pa, pressure_2_Pa)`` as
+        deviations from the operating stroke (the pressures unused), output the QP's first
+        input [V] before the dead-zone inverse. ``reference_m`` is the target after the move
+        profile (with ``move_limits``, a nonlinear reference generator outside the law; the
+        feedback path, and so the loop at the plant input, does not depend on it). States as
+        :meth:`controller_ss` (estimate, disturbance, previous input, integral), built column
+        by column from the one-sample update of :meth:`_step`; the zero state is the
+        controller's reset."""
+        mdl, n = self.model_, self.model_.a.shape[0]
+        c, g = mdl.c[0], self._gain
+        integral = bool(mdl.integral)
+        nk = n + 2 + int(integral)
+
+        def update(xi: np.ndarray, r: float, y: float):
+            x, d, u_prev = xi[:n], xi[n], xi[n + 1]
+            innov = y - (c @ x + mdl.cd * d)
+            x_c = x + g[:n] * innov
+            d_c = d + (g[n] * innov if self.offset_free == "disturbance" else 0.0)
+            s = self._m_r * r + self._m_d * d_c
+            z0 = np.empty(mdl.az.shape[0])
+            z0[:n] = x_c - s[:n]
+            z0[n] = u_prev - s[n]
+            if integral:
+                z0[n + 1] = xi[n + 2]
+            u = float(self._kfull[0] @ z0 + s[n])
+            nxt = np.empty(nk)
+            nxt[:n] = mdl.a @ x_c + mdl.b * u + mdl.bd * d_c
+            nxt[n], nxt[n + 1] = d_c, u
+            if integral:
+                nxt[n + 2] = xi[n + 2] - self.sample_time_s * (y - r)
+            return nxt, u
+
+        a_k, b_k = np.empty((nk, nk)), np.zeros((nk, 4))
+        c_k, d_k = np.empty((1, nk)), np.zeros((1, 4))
+        for j in range(nk):
+            a_k[:, j], c_k[0, j] = update(np.eye(nk)[j], 0.0, 0.0)
+        for j, (r, y) in enumerate(((1.0, 0.0), (0.0, 1.0))):
+            b_k[:, j], d_k[0, j] = update(np.zeros(nk), r, y)
+        return control.ss(a_k, b_k, c_k, d_k, self.sample_time_s, name="mpc_law",
+                          inputs=["reference_m", "stroke_m", "pressure_1_Pa", "pressure_2_Pa"],
+                          outputs=["command_V"])

@@ -9,6 +9,8 @@ Programming 27, 1983 (dual active-set QP). Two kinds of check (STYLE.md sec. 11)
 independent implementations agreeing (three QP solvers; a backward Riccati recursion written
 here in the model's own coordinates) and closed-form truths (offset-free steady state, limits).
 The plant is the design model's own discrete linear system unless the test says otherwise.
+Tests of the QP, its limits and its linear law run without the move profile
+(``move_limits=None``): the reference step reaches the target unshaped and drives the limits.
 """
 
 import json
@@ -22,6 +24,7 @@ from tlw.design.base import DesignError
 from tlw.design.mpc import MPC, KalmanSettings
 from tlw.design.mpc_qp import dense_qp, solve_dual_active_set
 from tlw.design.plant_model import DesignModel, design_model_from_plant
+from tlw.design.sweeps import load_mass_variants
 from tlw.plant import load_params
 
 PARAMS = load_params()
@@ -124,12 +127,12 @@ def test_solver_paths_give_the_same_inputs():
     and a 2 V/sample rate limit: the direct OSQP path, the cvxpy path (the sparse
     formulation, Clarabel) and the dense active-set path apply the same inputs to 1e-5 V."""
     pytest.importorskip("cvxpy")
-    kw = dict(rate_limit_V_per_sample=2.0, operating_stroke_m=Y0)
+    kw = dict(rate_limit_V_per_sample=2.0, operating_stroke_m=Y0, move_limits=None)
     ref = _step_at(10, Y0, Y0 + 0.02)
     runs = {s: _run(MPC(DM, solver=s, **kw), ref, 160) for s in ("active-set", "osqp-direct", "cvxpy")}
     u_cvx = runs["cvxpy"][1]
     assert np.abs(u_cvx).max() == pytest.approx(10.0, abs=1e-6)   # the voltage limit is active
-    # 1e-5 V: the brief's agreement; Clarabel's gap tolerance 1e-10 and OSQP's 1e-7 (with
+    # 1e-5 V: the agreement asked of the solvers; Clarabel's gap tolerance 1e-10 and OSQP's 1e-7 (with
     # polishing) each give ~1e-7 V on this QP, the active-set method is exact to rounding.
     assert np.abs(runs["osqp-direct"][1] - u_cvx).max() < 1e-5
     assert np.abs(runs["active-set"][1] - u_cvx).max() < 1e-5
@@ -140,7 +143,7 @@ def test_active_set_matches_cvxpy_with_the_stroke_limit_active():
     soft stroke rows and the slack (up to 5.7 mm predicted) are active; the exact solver and
     cvxpy/Clarabel give the same closed loop."""
     pytest.importorskip("cvxpy")
-    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5)
+    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5, move_limits=None)
     ref = _step_at(5, 2.5, 2.7)
     y_dense, u_dense = _run(MPC(DM, **kw), ref, 120, y0=2.5)
     ctrl = MPC(DM, solver="cvxpy", **kw)
@@ -157,7 +160,7 @@ def test_integral_action_paths_agree():
     """With the integral of the tracking error in the prediction (offset_free="integral") and
     a 0.3 V input bias, the condensed and the cvxpy statements give the same inputs."""
     pytest.importorskip("cvxpy")
-    kw = dict(offset_free="integral", dead_zone=False, operating_stroke_m=Y0)
+    kw = dict(offset_free="integral", dead_zone=False, operating_stroke_m=Y0, move_limits=None)
     ref = _step_at(5, Y0, Y0 + 0.02)
     _, u_dense = _run(MPC(DM, **kw), ref, 80, bias_V=0.3)
     _, u_cvx = _run(MPC(DM, solver="cvxpy", **kw), ref, 80, bias_V=0.3)
@@ -190,10 +193,12 @@ def test_dual_active_set_on_random_qps():
 
 # ----------------------------------------------------------------- constraints
 def test_input_and_rate_limits_hold():
-    """Steps of +-30 mm with a 0.5 V/sample rate limit: |u| <= 10 V and |du| <= 0.5 V at every
-    sample, and both limits are reached (so the test can fail)."""
+    """Steps of +-30 mm with a 0.5 V/sample rate limit and the lightly damped tuning
+    (Q_velocity = 10): |u| <= 10 V and |du| <= 0.5 V at every sample, and both limits are
+    reached (so the test can fail)."""
     ref = lambda k: Y0 + (0.03 if (k // 300) % 2 == 0 else -0.03)  # noqa: E731
-    ctrl = MPC(DM, rate_limit_V_per_sample=0.5, dead_zone=False)
+    ctrl = MPC(DM, rate_limit_V_per_sample=0.5, dead_zone=False, move_limits=None,
+               Q_velocity=10.0)
     _, u = _run(ctrl, ref, 1200)
     du = np.abs(np.diff(np.r_[0.0, u]))
     assert np.abs(u).max() <= 10.0 + 1e-9          # rounding of the exact active-set solution
@@ -202,7 +207,7 @@ def test_input_and_rate_limits_hold():
     assert ctrl.fallbacks_ == 0
     # With the dead zone compensated the command also stays within 10 V (the QP's limit is
     # 9.7 V, so that 9.7 + 0.3 <= 10).
-    ctrl = MPC(DM)
+    ctrl = MPC(DM, move_limits=None)
     _, u = _run(ctrl, ref, 600)
     assert np.abs(u).max() <= 10.0 and ctrl.input_limit_V == pytest.approx(9.7)
 
@@ -212,7 +217,7 @@ def test_soft_stroke_limit_keeps_the_position_inside():
     clipped to 2.6 m; with an overshooting tuning (no velocity weight) the soft stroke rows and
     their 200-sample look-ahead keep the stroke inside; without the look-ahead (the 20-sample
     horizon alone) or without the limits the same tuning overshoots the end."""
-    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5)
+    kw = dict(Q_velocity=0.0, dead_zone=False, operating_stroke_m=2.5, move_limits=None)
     y, _ = _run(MPC(DM, **kw), _step_at(20, 2.5, 2.7), 800, y0=2.5)
     # 10 um: what the L1 penalty lets through while braking (measured 2 nm inside)
     assert y.max() <= 2.6 + 1e-5
@@ -230,7 +235,7 @@ def test_offset_free_under_a_constant_input_disturbance(offset_free):
     reference with zero steady-state error (Pannocchia & Rawlings 2003, Maeder et al. 2009)."""
     ctrl = MPC(DM, offset_free=offset_free, dead_zone=False)
     y, _ = _run(ctrl, _step_at(10, Y0, Y0 + 0.005), 4000, bias_V=0.5)
-    # 1 um: the brief's figure (the linear plant is the design model: no model error)
+    # 1 um: the tracking floor (the linear plant is the design model: no model error)
     assert np.abs(y[-200:] - (Y0 + 0.005)).max() < 1e-6
     if offset_free == "disturbance":
         assert ctrl.estimate_["disturbance"] == pytest.approx(0.5, abs=1e-6)   # d = the bias
@@ -257,7 +262,8 @@ def test_output_disturbance_on_a_stable_plant():
 def test_iteration_limit_falls_back_and_is_logged():
     """OSQP limited to one iteration: every constrained sample falls back (shifted plan, then
     the clipped LQ input), is counted and logged, and the command stays within the limit."""
-    ctrl = MPC(DM, solver="osqp-direct", solver_settings={"max_iter": 1}, dead_zone=False)
+    ctrl = MPC(DM, solver="osqp-direct", solver_settings={"max_iter": 1}, dead_zone=False,
+               move_limits=None)
     _, u = _run(ctrl, _step_at(10, Y0, Y0 + 0.02), 200)
     failed = [s for s in ctrl.status_log_ if s.startswith("fallback")]
     assert ctrl.fallbacks_ == len(failed) > 0
@@ -350,7 +356,8 @@ def test_controller_realisation_and_margins():
     from tlw.design.plant_model import design_model_from_plant
     from tlw.plant import load_params
     dm = design_model_from_plant(load_params())
-    mpc = MPC(dm, horizon=20, dead_zone=False, stroke_limits_m=(1.0, 3.0), operating_stroke_m=dm.operating_stroke_m)
+    mpc = MPC(dm, horizon=20, dead_zone=False, stroke_limits_m=(1.0, 3.0),
+              operating_stroke_m=dm.operating_stroke_m, move_limits=None)   # no profile
     y_op = dm.operating_stroke_m
     rng = np.random.default_rng(0)
     y = 2e-6 * rng.standard_normal(300)                 # small: the limits stay inactive
@@ -359,4 +366,72 @@ def test_controller_realisation_and_margins():
     ref = control.forced_response(mpc.controller_ss(), U=y).outputs.reshape(-1)
     np.testing.assert_allclose(u, ref, atol=1e-9)
     m = loop_margins(mpc.loop_transfer())
-    assert m.closed_loop_stable and m.phase_margin_deg > 15      # measured 26.6 deg, GM 5.1 dB
+    assert m.closed_loop_stable and m.phase_margin_deg > 15      # measured 20.3 deg, GM 3.9 dB
+
+
+# ----------------------------------------------------------------- move profile, rate limit
+def test_plant_move_limits_from_the_valve_and_the_mechanism():
+    """Closed forms of the paper's plant: the retracting speed (eq 23 through two metering
+    edges), and the acceleration at the shortest stroke, where the equivalent mass is largest:
+    the supply pressure on the rod-side area, helped by the gravity load, less the Coulomb
+    friction (the piston side against gravity gives more)."""
+    from tlw.design.mpc import plant_move_limits
+    v_ret = np.sqrt(10e6 * 0.63e-3 / (2.5e12 * 0.63e-3 ** 3 + 2.5e12 * 1.14e-3 ** 3))
+    k3 = 1.0 / 2.4          # l_BC sin(phi) = 2.4 m at the shortest stroke
+    acc = (10e6 * 0.63e-3 + 1500.0 * k3 - 920.0) / (150.0 + 6000.0 * k3 ** 2)
+    lim = plant_move_limits(PARAMS)
+    # 1e-9: the stroke grid contains the stroke end, where the least is (closed form there)
+    assert lim.velocity_m_per_s == pytest.approx(0.5 * v_ret, rel=1e-9)
+    assert lim.acceleration_m_per_s2 == pytest.approx(0.5 * acc, rel=1e-9)
+    # twice the load mass (a 290 kg payload at D): still movable, more slowly
+    (_, heavy), = load_mass_variants(PARAMS, [2.0])
+    assert 0 < plant_move_limits(heavy).acceleration_m_per_s2 < 0.5 * lim.acceleration_m_per_s2
+    with pytest.raises(DesignError, match="fraction: expected a number in"):
+        plant_move_limits(PARAMS, 0.0)
+
+
+def test_the_profile_keeps_its_speed_and_acceleration_and_ends_on_the_goal():
+    """A 0.3 m reference step on the linear plant: the target's profile (estimate_) never
+    exceeds its speed and acceleration, ends exactly on the reference and is at rest there."""
+    from tlw.design.mpc import MoveLimits
+    lim = MoveLimits(0.5, 2.0)
+    ctrl = MPC(DM, move_limits=lim, operating_stroke_m=Y0)
+    prof, speed = [], []
+    for k in range(1500):
+        ctrl.step(Y0 + (0.3 if k >= 10 else 0.0), np.array([Y0, 0.0, 0.0]))  # held at Y0
+        prof.append(ctrl.estimate_["reference_m"])
+        speed.append(ctrl.estimate_["reference_m_per_s"])
+    prof, speed = np.array(prof), np.array(speed)
+    # 1e-12: rounding of the profile's own arithmetic
+    assert np.abs(speed).max() <= 0.5 + 1e-12 and np.abs(speed).max() > 0.5 - 1e-12
+    acc = np.abs(np.diff(speed)) / TS
+    land = int(np.flatnonzero(np.diff(speed) != 0)[-1])       # the sample that lands
+    assert np.delete(acc, land).max() <= 2.0 + 1e-9
+    assert acc[land] <= 2 * 2.0 + 1e-9          # landing on the goal: at most two steps of dv
+    assert np.all(np.diff(prof) >= 0)                       # monotone: no overshoot
+    assert prof[-1] == Y0 + 0.3 and speed[-1] == 0.0
+    # the time-optimal profile: 0.25 s up, 0.35 s at speed, 0.25 s down (0.85 s)
+    arrive = int(np.argmax(prof == Y0 + 0.3)) - 10
+    assert 0.84 <= arrive * TS <= 0.87
+
+
+def test_rate_limit_only_where_the_valve_needs_it():
+    """None for the paper's valve (no spool dynamics) and for a model that carries the spool;
+    the spool's full-scale slew for a model without the spool of a valve that has one: the
+    first-order spool follows a 20 V step by 20 (1 - exp(-Ts / tau)) V in the first sample."""
+    from tlw.design.mpc import valve_rate_limit_V_per_sample
+    assert valve_rate_limit_V_per_sample(DM) is None and MPC(DM).rate_limit_V is None
+    first = PARAMS.replace("valve", spool_model="first")
+    assert valve_rate_limit_V_per_sample(design_model_from_plant(first)) is None
+    lacking = DesignModel(DM.sys_c, DM.sys_d, TS, first, Y0, "4-state model")
+    expected = 20.0 * (1.0 - np.exp(-TS / first.valve.spool_time_constant_s))
+    # 1e-9: the ZOH step response of the first-order lag is exact to rounding
+    assert valve_rate_limit_V_per_sample(lacking) == pytest.approx(expected, rel=1e-9)
+    assert MPC(lacking).rate_limit_V == pytest.approx(expected, rel=1e-9)
+    second = DesignModel(DM.sys_c, DM.sys_d, TS, PARAMS.replace("valve", spool_model="second"),
+                         Y0, "4-state model")
+    # 20 V * Ts * wn exp(-zeta acos(zeta) / sqrt(1 - zeta^2)) = 2.29 V, the peak slope; 2 %:
+    # the sampled step response's largest increment against the continuous peak slope
+    assert valve_rate_limit_V_per_sample(second) == pytest.approx(2.29, rel=0.02)
+    with pytest.raises(DesignError, match="rate_limit_V_per_sample: expected 'valve'"):
+        MPC(DM, rate_limit_V_per_sample="spool")
