@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
+import control
 import numpy as np
 import pandas as pd
 
@@ -27,9 +28,11 @@ from .plant_model import DesignModel
 from .runner import ClosedLoopResult, Scenario, run_closed_loop
 from .sweeps import load_mass_variants
 from .verdict import Verdict, judge
+from .verification import PlantVerification, verify_on_plant
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
            "controller_margins", "run_row", "judged_run", "relative_spread", "warm_start_sweep",
+           "gating_failures",
            "MASS_FACTORS", "FORCES_N", "DISTURBANCES_N", "DISTURBANCE_TIME_S"]
 
 #: The nominal task: a 10 mm step from mid-stroke at 0.2 s at the stand's rate, with the
@@ -53,8 +56,10 @@ class ControllerEvaluation:
     """One controller: its description, the nominal run and the sweeps, each with its verdict.
 
     ``nominal_metrics`` and the rows of ``mass_sweep`` / ``force_sweep`` hold :func:`run_row`;
-    ``failures`` lists every failed run as ``"<case>: <failure>"``; ``passed`` is True when
-    every run passed (and the plant verification, where there is one).
+    ``failures`` lists every failed run as ``"<case>: <failure>"`` and every failure of the
+    plant verification that gates (:func:`gating_failures`); ``passed`` is True without any.
+    ``plant_verification`` is the linear law on the plant's linearisations
+    (:func:`tlw.design.verification.verify_on_plant`), None for a controller without one.
     """
 
     name: str
@@ -69,7 +74,7 @@ class ControllerEvaluation:
     mass_results: tuple = ()
     nominal_verdict: Verdict | None = None
     failures: tuple[str, ...] = ()
-    plant_verification: dict | None = None
+    plant_verification: PlantVerification | None = None
 
     @property
     def passed(self) -> bool:
@@ -106,14 +111,41 @@ def judged_run(controller, params, scenario: Scenario) -> tuple[ClosedLoopResult
     return result, judge(result)
 
 
+def gating_failures(pv: PlantVerification, params) -> tuple[list[str], list[str]]:
+    """Which plant-verification failures fail the design, and which are warnings.
+
+    Fails: a closed loop unstable at ANY plant point (the feedback loop's poles; an unstable
+    reference path of the law too), and margins below the targets at the design's own task
+    point, holding at mid-stroke with the nominal load. Warnings: margins below the targets at
+    the other points (other strokes, 0.5x / 2x load mass, valve moving): those loads and
+    strokes are checked on the nonlinear plant by the sweep runs, where the Coulomb friction
+    the holding linearisation leaves out sticks and damps, so a thin linear margin there is a
+    risk to state, not a verdict.
+    """
+    g = params.geometry
+    mid = 0.5 * (g.stroke_min_m + g.stroke_max_m)
+    hard, soft = [], []
+    for p in pv.plant_points:
+        nominal = (p.command_V == 0.0 and p.mass_factor == 1.0 and abs(p.stroke_m - mid) < 1e-9)
+        for f in p.failures:
+            unstable = p.spectral_radius >= 1.0 or p.feedback_spectral_radius >= 1.0
+            (hard if unstable or nominal else soft).append(f)
+    return hard, soft
+
+
 def controller_margins(controller, dm: DesignModel) -> dict | None:
     """Margins of the loop broken at the plant input, for controllers with a linear law
     (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a JSON-able dict; None otherwise.
     These are the DESIGN MODEL's margins; the plant's are in the plant verification."""
-    if hasattr(controller, "loop_transfer"):
+    law = controller.measurement_law()
+    stroke_only = (law is not None and np.isclose(float(law.dt), dm.sample_time_s, rtol=1e-9)
+                   and not np.any(np.asarray(law.B)[:, 2:]) and not np.any(np.asarray(law.D)[:, 2:]))
+    if stroke_only:
+        # The loop in state space (the law's stroke input in series with the model): a
+        # transfer-function product loses accuracy at low frequency.
+        loop = -control.series(dm.sys_d, law[:, 1])
+    elif hasattr(controller, "loop_transfer"):
         loop = controller.loop_transfer(dm)
-    elif hasattr(controller, "to_tf") and np.isclose(controller.sample_time_s, dm.sample_time_s):
-        loop = controller.to_tf() * dm.sys_d
     else:
         return None
     try:
@@ -174,13 +206,19 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
             values = pd.to_numeric(frame[key], errors="coerce")
             frame[f"{key}_change_percent"] = (100.0 * (values - nominal_value) / abs(nominal_value)
                                               if nominal_value else np.nan)
+    pv = None
+    if controller.measurement_law() is not None:
+        pv = verify_on_plant(controller, dm.params, design_model=dm, name=name)
+        hard, soft = gating_failures(pv, dm.params)
+        failures += [f"plant verification: {f}" for f in hard]
+        warnings += [f"{name}: plant verification: {f}" for f in soft]
     fallbacks = getattr(controller, "fallbacks_", 0)
     if fallbacks:
         warnings.append(f"{name}: the solver failed {fallbacks} times; the fallback input was applied")
     return ControllerEvaluation(name, controller.describe(), nominal, nominal_metrics, mass, force,
                                 controller_margins(controller, dm), tuple(warnings),
                                 {"design_s": t_design, "total_s": time.perf_counter() - t0},
-                                tuple(mass_results), verdict, tuple(failures))
+                                tuple(mass_results), verdict, tuple(failures), pv)
 
 
 def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,

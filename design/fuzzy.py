@@ -44,14 +44,9 @@ leakage creep then leaves an offset of (holding command) / kp (-9 mV / 3 V/m = -
 give or take the friction's stick band Fc / K_h = 1.6 mm: the paper's "high accuracy of positioning
 is difficult to obtain" holds (measured -2.2 mm, tests/test_fuzzy.py).
 
-**The sequence controller (paper's Fig. 10).** The text says only that a figure shows "the
-transient of positioning of B point ... y(t) and control error Delta u(t) after have been applied
-the sequence controller" (it cites Fig. 9, whose caption is the comparison of simulated and real
-positions; Fig. 10's caption is the sequence controller's) and cites [4]. Neither the law, its
-phases, switching rule, settings nor the result is in the text, and the figure is not. No sound
-reading exists, so none is implemented here: a coarse-fine sequence (full opening up to a braking
-distance, then a proportional fine phase) is the usual meaning of the term in hydraulic
-positioning, but it would be our design, not the paper's.
+**The sequence controller (paper's Fig. 10)** is not a fuzzy law: the text shows its transient
+and gives no law. The workbench's reading, a phase-sequenced traverse / brake / fine
+positioning controller as positioning practice uses the term, is in :mod:`tlw.design.sequence`.
 """
 
 from __future__ import annotations

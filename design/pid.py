@@ -224,6 +224,35 @@ class PID(Controller):
             num = np.polyadd(num, self._bd * np.polymul([1.0, -1.0], fi))
         return control.tf(num, den, h)
 
+    def measurement_law(self) -> control.StateSpace:
+        """The law as a discrete system at ``sample_time_s``: inputs ``(reference_m, stroke_m,
+        pressure_1_Pa, pressure_2_Pa)`` (the pressures unused), output the command [V] before
+        the dead-zone inverse, the saturation and the feedforward (anti-windup inactive).
+
+        States ``[I, q]``: the integral I [V] and q = D - bd (c r - y) [V], the filtered
+        derivative less its direct term, so that
+
+            u = kp (b r - y) + I + q + bd (c r - y)
+            I+ = I + ki h (r - y),    q+ = ad q + bd (ad - 1) (c r - y).
+
+        The zero initial state is the controller's start at r = y = 0 (its first-sample
+        initialisation sets I = kp (1 - b) r and q = -bd (c r - y)).
+        """
+        h, b, c = self.sample_time_s, self.setpoint_weight_b, self.setpoint_weight_c
+        a_rows, b_rows, c_row = [], [], []
+        if self.ki > 0:
+            a_rows.append(1.0); b_rows.append([self.ki * h, -self.ki * h, 0.0, 0.0])  # noqa: E702
+            c_row.append(1.0)
+        if self.kd > 0:
+            g = self._bd * (self._ad - 1.0)
+            a_rows.append(self._ad); b_rows.append([g * c, -g, 0.0, 0.0]); c_row.append(1.0)  # noqa: E702
+        n = len(a_rows)
+        d = [[self.kp * b + self._bd * c, -(self.kp + self._bd), 0.0, 0.0]]
+        return control.ss(np.diag(a_rows).reshape(n, n), np.array(b_rows).reshape(n, 4),
+                          np.array(c_row).reshape(1, n), d, h, name=f"{self.describe()['controller']}_law",
+                          inputs=["reference_m", "stroke_m", "pressure_1_Pa", "pressure_2_Pa"],
+                          outputs=["command_V"])
+
     def describe(self) -> dict[str, Any]:
         d = super().describe()
         d.update(controller="pi" if self.kd == 0 else "pid", kp=self.kp, ki=self.ki, kd=self.kd,

@@ -510,6 +510,54 @@ class StateFeedback(Controller):
         c_l = np.hstack([k @ m @ cm, k @ i_mc, [[ki]]])
         return control.ss(a_l, b_l, c_l, np.zeros((1, 1)), ts)
 
+    def measurement_law(self) -> control.StateSpace | None:
+        """The linear law at ``sample_time_s`` (no limit active): inputs ``(reference_m,
+        stroke_m, pressure_1_Pa, pressure_2_Pa)`` as deviations from the operating point
+        (unmeasured channels unused), output the command [V] before the dead-zone inverse.
+        None with the (nonlinear) unscented observer.
+
+        States: the observer's prior x(k|k-1) (n), the error integral x_i, and with
+        ``reference="model"`` the reference model's state x_m (n); the zero state is the
+        controller's reset. With x = (I - M C_y) x(k|k-1) + M y_dev the corrected estimate:
+
+            model:  u_m = -K_0 (x_m - N_x r) + N_u r,  u = u_m - K (x - x_m) - k_i x_i,
+                    x_m+ = A x_m + B u_m,  x_i+ = x_i + Ts (C x_m - y)
+            direct: u = -K (x - N_x r) + N_u r - k_i x_i,  x_i+ = x_i + Ts (r - y)
+            both:   x(k+1|k) = A x + B u
+        """
+        if self.observer != "kalman":
+            return None
+        a, b, c = self.A, self.B, self.C
+        n, ts = a.shape[0], self.sample_time_s
+        m, cy = self.kalman.M, self.kalman.C
+        sel = np.zeros((cy.shape[0], 4))                 # the measured deviations from the inputs
+        for row, ch in enumerate(self.kalman.channels):
+            sel[row, 1 + ch] = 1.0
+        e_r, e_y = np.eye(4)[:1], np.eye(4)[1:2]
+        k = np.asarray(self.gains.state_gain, float).reshape(1, n)
+        ki = float(self.gains.integral_gain)
+        i_mc, msel = np.eye(n) - m @ cy, m @ sel         # x = i_mc x_prior + msel w
+        if self.reference == "model":
+            k0 = np.asarray(self.reference_gain, float).reshape(1, n)
+            g0 = float((k0 @ self.N_x)[0]) + self.N_u     # u_m = -K_0 x_m + g0 r
+            # u = c_u [x_prior; x_i; x_m] + d_u w
+            c_u = np.hstack([-k @ i_mc, [[-ki]], k - k0])
+            d_u = g0 * e_r - k @ msel
+            a_l = np.block([[a @ i_mc, np.zeros((n, 1)), np.zeros((n, n))],
+                            [np.zeros((1, n)), np.ones((1, 1)), ts * c[:1]],
+                            [np.zeros((n, n)), np.zeros((n, 1)), a - b @ k0]])
+            b_l = np.vstack([a @ msel, -ts * e_y, b * g0 @ e_r])
+        else:
+            c_u = np.hstack([-k @ i_mc, [[-ki]]])
+            d_u = (float((k @ self.N_x)[0]) + self.N_u) * e_r - k @ msel
+            a_l = np.block([[a @ i_mc, np.zeros((n, 1))], [np.zeros((1, n)), np.ones((1, 1))]])
+            b_l = np.vstack([a @ msel, ts * (e_r - e_y)])
+        # x(k+1|k) = A x + B u: add B c_u, B d_u to the prior's rows.
+        a_l[:n] += b @ c_u
+        b_l[:n] += b @ d_u
+        return control.ss(a_l, b_l, c_u, d_u, ts, name=f"{self.method}_law",
+                          inputs=["reference_m", *MEASURED], outputs=["command_V"])
+
     def closed_loop_poles(self, observer: bool = True) -> np.ndarray:
         """Poles of the linear loop (z-plane): the augmented regulator's, then with ``observer``
         the Kalman filter's error poles (separation principle)."""

@@ -16,6 +16,7 @@ from tlw.design.base import DesignError
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.evaluate import evaluate_controller, paper_findings, warm_start_sweep
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.design.loopplots import plot_loop_views
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
@@ -103,6 +104,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
           else design_model_from_plant(params, sample_time_s=sample_time_s))
     targets = ([out / f"{n}.json" for n in names] + [out / f"{n}_nominal.csv" for n in names]
                + [out / f"{n}_nominal.png" for n in names]
+               + [out / f"{n}_loop_views.png" for n in names]
                + [out / "design.json", out / "metrics.csv", out / "step_responses.png",
                   out / "load_mass.png"])
     out.mkdir(parents=True, exist_ok=True)
@@ -145,7 +147,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
                                    "nominal": ev.nominal_metrics,
                                    "nominal_verdict": ev.nominal_verdict.to_dict(),
                                    "design_model_margins": ev.margins,
-                                   "plant_verification": ev.plant_verification,
+                                   "plant_verification": (None if ev.plant_verification is None
+                                                          else ev.plant_verification.to_dict()),
                                    "mass_sweep": ev.mass_sweep.to_dict(orient="list"),
                                    "force_sweep": ev.force_sweep.to_dict(orient="list"),
                                    "timings_s": ev.timings_s}
@@ -165,6 +168,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
             {n: ev.nominal for n, ev in evaluations.items()}, verdicts=short))
         files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations))
         for name, ev in evaluations.items():
+            if ev.plant_verification is not None:
+                files[out / f"{name}_loop_views.png"] = figure_png(plot_loop_views(ev.plant_verification))
             worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae)
             files[out / f"{name}_nominal.png"] = figure_png(plot_closed_loop(
                 [ev.nominal, worst[1]], ["nominal", f"mass x{worst[0]:g} (largest IAE)"],
