@@ -32,6 +32,62 @@ is not in the model, so on the nonlinear plant the dead-beat loops do not settle
 linear model they do, exactly. The dead-zone compensation multiplies commands below its
 10 mV threshold by 31: use ``dead_zone=False`` on a plant without a dead zone.
 
+Finite settling around a damped loop (:class:`DampedDeadBeat`, the default of
+``tlw design --controller deadbeat``). Damping the plant first and closing an all-poles-at-zero
+loop around it does not cure the fragility: with static load-pressure feedback (p1 A1 - p2 A2)
+at the dead-beat period (a grid of gains 0 ... 4e-3 V/N and periods 15 ... 50 ms) no
+combination kept the ripple-free loop stable for both a halved and a +25 % flow gain at the
+masses 0.5x, 1x and 2x (the worst case of each has a spectral radius of 1.38 or more): a
+dead-beat loop's return difference 1 + L = z^N / (A R) is small wherever |A R| is large, and
+near z = -1 the plant's and the controller's integrators alone contribute a factor 4 to it,
+whatever the damping. What a servo-hydraulics engineer ships instead keeps finite
+settling where it is robust, in the reference path, and gives the feedback to a damping loop
+(the two degrees of freedom of the polynomial design, Astrom & Wittenmark, ch. 5: the response
+to the reference and the response to disturbances are designed separately):
+
+- the reference filter: the ripple-free dead-beat command of the dead-beat period T,
+  u_m/r = A(z) / (B(1) z^n) on that period (a staircase of n + 1 levels), realised at the
+  stand's rate as taps every T / 1 ms samples, times (z - p) / (z - q) at 1 ms for each slow
+  pressure-sum pair p, q (without it the model's stroke creeps by 0.1 % of the step, 9 um in
+  4 s, and the loop follows it); x_m, y_m the design model's response to u_m;
+- the damping loop at the stand's 1 ms, u = u_m - K (x_hat - x_m) - k_i x_i, x_i+ = x_i +
+  dt (y_m - y): the discrete LQR of the model with the error integral and the steady-state
+  Kalman filter from the stroke and both chamber pressures (the load force p1 A1 - p2 A2 is the
+  acceleration: the measured pressures move the 26 rad/s, zeta 0.03 resonance to poles at
+  -86 +- 86j rad/s, zeta 0.71; a damping loop of this kind at the dead-beat period, omega T ~
+  1.1, left errors of a millimetre creeping for seconds on the nonlinear plant at 25 ... 60 ms).
+  The weights are Bryson's except the stroke's, 0.5 mm instead of 1 mm: with 1 mm the piston's
+  friction leaves a slowly decaying ringing after the move (108, 16 and 3 um peak-to-peak in
+  the 1 s windows from 0.3, 1.3 and 2.3 s after the step), with 0.5 mm 71, 7 and 0.6 um; 0.3 mm
+  rings less still but leaves a phase margin of 25 deg at the 0.5x load, 0.5 mm 31 deg. The
+  Kalman filter's process noise on the command is 0.3 V (the flow gain's directional error on
+  the move's ~1 V), which gains 4 deg of phase margin over 0.1 V there. On the linear model
+  x = x_m: the loop does nothing and the stroke reaches the reference after n periods exactly
+  (up to 1e-5 of the step) without ripple. The reference path r -> (u_m, x_m) is realised
+  without the model's integrator pole (1 + 4e-8 at 1 ms, gravity's negative stiffness), which
+  the staircase's zeros cancel (:meth:`DampedDeadBeat._reference_model`), so that the law is
+  stable from every input;
+- the period T: the voltage limit alone allows 25 ms, but that move (4.5, -7.0, 4.3 V) swings
+  the model's chamber pressures by up to 8 MPa about their 3.6 and 5.7 MPa holding values, beyond
+  supply and tank: the valve's flow collapses and the nonlinear plant overshoots 24 %. T is the
+  shortest period whose move keeps the command within the limit and the chamber pressures
+  within 2/3 of their room to supply and tank (:func:`choose_settling_period`; 2/3 after
+  Merritt, Hydraulic Control Systems, 1967, the load pressure of a valve-controlled drive at
+  most 2/3 of supply): 44 ms for 10 mm, n = 3, 132 ms to the reference. A model without
+  pressures gives no such bound; for it T is the shortest period whose staircase does not
+  reverse (61 ms);
+- the dead-zone compensation once, at the output; :meth:`DampedDeadBeat.measurement_law` is
+  the linear law before it. An identified command -> stroke model (no pressures) gets the same
+  structure with the Kalman filter from the stroke alone (observer-based damping; an LQG loop
+  with less margin: gain 0.40 ... 2.2, phase 27 deg, against 0.19 ... 6.8 and 57 deg).
+
+Measured on the nominal nonlinear plant (10 mm from mid-stroke, the stand's noise and
+quantisation, seed 0, 4 s): overshoot of the reference 0.6 %, settled to 2 % in 0.11 s, tail
+0.6 um peak-to-peak, never at the command limit; over the load masses 0.5x ... 2x at most 12 %
+(2x). Loop at the plant input: gain margins 0.19 and 6.8 (the flow gain may fall to a fifth
+or grow sixfold), phase margin 57 deg; :func:`tlw.design.verification.verify_on_plant` passes at all
+its points (worst: phase margin 31 deg at the 0.5x load).
+
 The Diophantine equation is solved through its Sylvester matrix (:func:`solve_diophantine`).
 Anti-windup: the past commands in the difference equation (and the observer's input) are the
 saturated ones, the Astrom-Wittenmark anti-windup form with the dead-beat observer polynomial.
@@ -57,14 +113,16 @@ import scipy.signal
 
 from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignError, saturate
 from tlw.design.plant_model import DesignModel
-from tlw.design.statefb import (KalmanObserver, LinearObserver, _arrays, _is_physical, _zeros,
-                                ackermann_gain, augment, balance_system, default_poles, kalman_gain,
-                                near_cancelled, place_gains, tracking_gains)
+from tlw.design.statefb import (BRYSON, KalmanObserver, LinearObserver, _arrays, _is_physical,
+                                _zeros, ackermann_gain, augment, balance_system, bryson_weights,
+                                kalman_gain, lqr_gains, near_cancelled, tracking_gains)
 from tlw.plant.linearise import linearise
+from tlw.plant.operating import steady_state
 
 __all__ = ["VARIANTS", "PlantPolynomials", "plant_polynomials", "solve_diophantine", "RSTDesign",
            "polynomial_design", "StateDeadBeatDesign", "state_design", "check_command",
-           "choose_sample_time", "DeadBeat", "default_deadbeat"]
+           "choose_sample_time", "DeadBeat", "pressure_usage", "choose_settling_period",
+           "DampedDeadBeat", "default_deadbeat"]
 
 VARIANTS = ("state", "minimal", "ripple_free")
 
@@ -439,90 +497,115 @@ class DeadBeat(Controller):
         return out
 
 
-def default_deadbeat(design_model: DesignModel, step_m: float) -> DeadBeat:
-    """The dead-beat design ``tlw design --controller deadbeat`` runs, sized for ``step_m`` [m]."""
-    ts = choose_sample_time(design_model, step_m, "ripple_free",
-                            command_limit_V=design_model.command_limit_V)
-    return DeadBeat(design_model, variant="ripple_free", sample_time_s=ts)
-
-
-# ----------------------------------------------------------------------------------------------
-# Finite settling on the damped plant (the default on the nonlinear plant)
-
-
-def _settle_poles(A, B, C, cancel_tol: float) -> tuple[np.ndarray, int]:
-    """Reference-model poles: all at z = 0, except that each open-loop pole a zero nearly
-    cancels goes onto that zero (the stroke then does not see it); and the number at 0."""
-    poles, zeros = np.linalg.eigvals(A), _zeros(A, B, C)
-    near = near_cancelled(poles, zeros, cancel_tol)
-    keep = np.array([zeros[np.argmin(np.abs(zeros - p))] for p in poles[near]], complex)
-    keep = keep[np.abs(keep) < 1.0]
-    n0 = A.shape[0] - keep.size
-    return np.r_[np.zeros(n0), keep], n0
-
-
-def _settle_gain(A, B, C, cancel_tol: float) -> tuple[np.ndarray, int]:
-    t = balance_system(A, B, C)
-    poles, n0 = _settle_poles(A, B, C, cancel_tol)
-    return ackermann_gain(A * t / t[:, None], B / t[:, None], poles) / t, n0
-
-
-def settle_command(design_model: DesignModel, step_m: float, sample_time_s: float | None = None, *,
-                   cancel_tol: float = 1e-2) -> float:
-    """Peak |command| [V] of the finite-settling reference model (see :class:`DampedDeadBeat`)
-    for a reference step of ``step_m`` [m] at ``sample_time_s`` [s] (default the model's)."""
-    dm = _model_at(design_model, sample_time_s)
-    A, B, C = _arrays(dm.sys_d)
-    k0, n0 = _settle_gain(A, B, C, cancel_tol)
-    n_x, n_u = tracking_gains(A, B, C)
-    kr = float(k0 @ n_x) + n_u
-    x, peak = np.zeros(A.shape[0]), 0.0
-    for _ in range(n0 + 2):          # the command is constant (up to the kept slow pole) after n0
-        u = float(kr * step_m - k0 @ x)
-        peak = max(peak, abs(u))
+def pressure_usage(design_model: DesignModel, step_m: float, sample_time_s: float, *,
+                   cancel_tol: float = 1e-2) -> float | None:
+    """How far the ripple-free dead-beat move of ``step_m`` [m] at the period ``sample_time_s``
+    [s] drives the chamber pressures of the linear model towards supply or tank: the largest
+    excursion as a share of the room at the holding point (1: a chamber reaches supply or tank
+    pressure), the model simulated at its own sample time with the staircase held. None for a
+    model without the plant's states (an identified command -> stroke model)."""
+    if not _is_physical(design_model):
+        return None
+    base = design_model.sample_time_s
+    hold = int(round(sample_time_s / base))
+    if hold < 1 or not math.isclose(hold * base, sample_time_s, rel_tol=1e-9):
+        raise DesignError(f"sample_time_s: expected a multiple of the model's sample time {base:g} s, "
+                          f"got {sample_time_s:g} s")
+    poly = plant_polynomials(_model_at(design_model, sample_time_s), cancel_tol=cancel_tol)
+    levels = _command_response(poly, "ripple_free", step_m)[:poly.order + 1]
+    A, B, _ = _arrays(design_model.sys_d)
+    x, lo, hi = np.zeros(A.shape[0]), np.zeros(2), np.zeros(2)
+    for u in np.repeat(np.r_[levels, levels[-1]], hold):
         x = A @ x + B[:, 0] * u
-    return peak
+        lo, hi = np.minimum(lo, x[2:4]), np.maximum(hi, x[2:4])
+    params = design_model.params
+    op = steady_state(params, design_model.operating_stroke_m, 0.0)
+    p0 = np.array([op.pressure_1_Pa, op.pressure_2_Pa])
+    p_s, p_t = params.supply.supply_pressure_Pa, params.supply.tank_pressure_Pa
+    return float(max(np.max(hi / (p_s - p0)), np.max(-lo / (p0 - p_t))))
+
+
+def choose_settling_period(design_model: DesignModel, step_m: float, *, command_limit_V: float,
+                           pressure_fraction: float = 2.0 / 3.0, max_hold: int = 250,
+                           cancel_tol: float = 1e-2) -> float:
+    """The shortest dead-beat period [s], a multiple of the model's sample time (up to
+    ``max_hold`` of it), whose ripple-free move of ``step_m`` [m] keeps the command within
+    ``command_limit_V`` [V] (:func:`check_command`) and, for a model with the plant's states,
+    the chamber pressures within ``pressure_fraction`` of their room to supply and tank
+    (:func:`pressure_usage`): the move the valve and the cylinder can really make. A model
+    without pressures (an identified command -> stroke model) cannot tell how hard the move
+    brakes; for it the period is the shortest whose command staircase does not reverse (the
+    resonance itself, not a braking pulse of the valve, stops the load)."""
+    if not (0.0 < pressure_fraction <= 1.0):
+        raise DesignError(f"pressure_fraction: expected a share in (0, 1], got {pressure_fraction}")
+    base = design_model.sample_time_s
+    first = choose_sample_time(design_model, step_m, "ripple_free", command_limit_V=command_limit_V,
+                               candidates=base * np.arange(1, max_hold + 1), cancel_tol=cancel_tol)
+    for hold in range(int(round(first / base)), max_hold + 1):
+        ts = float(round(hold * base, 12))
+        use = pressure_usage(design_model, step_m, ts, cancel_tol=cancel_tol)
+        if use is None:
+            poly = plant_polynomials(_model_at(design_model, ts), cancel_tol=cancel_tol)
+            levels = _command_response(poly, "ripple_free", math.copysign(1.0, step_m))[:poly.order]
+            if np.all(levels >= 0.0):
+                return ts
+        elif use <= pressure_fraction:
+            return ts
+    why = (f"chamber pressures beyond {pressure_fraction:g} of their range" if _is_physical(design_model)
+           else "the command staircase reverses")
+    raise DesignError(f"dead-beat move of {step_m:g} m: {why} at every period up to {max_hold * base:g} s")
 
 
 class DampedDeadBeat(Controller):
-    """Finite settling of the reference step on a damped loop (see the module docstring).
+    """Finite settling of the reference step around a damped loop (see the module docstring).
 
-    Two degrees of freedom at the sample time ``control_sample_time_s``: a finite-settling
-    reference model on the design model, x_m+ = A x_m + B u_m, u_m = -K_0 (x_m - N_x r) + N_u r
-    with the poles of A - B K_0 at z = 0 (and each nearly cancelled pole onto its zero), whose
-    stroke y_m = C x_m reaches the reference in ``settling_samples`` samples and stays; and a
-    damping regulator on the deviation from it,
+    Called every ``sample_time_s`` (the design model's, the stand's 1 ms), where the damping
+    loop runs:
 
-        u = u_m - K (x_hat - x_m) - k_i x_i,    x_i+ = x_i + Ts (y_m - y),
+        u = u_m - K (x_hat - x_m) - k_i x_i,    x_i+ = x_i + dt (y_m - y),
 
     [K, k_i] the discrete LQR of the model augmented with the error integral (Bryson's weights,
-    :func:`tlw.design.statefb.lqr_gains`), x_hat the steady-state Kalman filter (current form)
-    from the stroke and, for a model with the plant's states, both chamber pressures: the
-    pressures give the load force p1 A1 - p2 A2 and with it the velocity, so that the regulator
-    damps the hydraulic resonance directly. On the linear model x = x_m and the regulator does
-    nothing; on any other plant it removes the deviations at the damped loop's pace.
+    the stroke's at ``stroke_error_m``, :func:`tlw.design.statefb.lqr_gains`) and x_hat the
+    steady-state Kalman filter from the stroke and, for a model with the plant's states, both
+    chamber pressures (the load force p1 A1 - p2 A2 is the acceleration the resonance needs for
+    its damping). The reference enters
+    through the ripple-free dead-beat command of the period ``control_sample_time_s`` (a
+    staircase of ``settling_samples`` + 1 levels, u_m/r = A(z) / (B(1) z^n) on that period,
+    :func:`polynomial_design`), as a filter of the reference with taps every ``hold_samples``
+    calls, and x_m, y_m = C x_m the model's response to it: on the linear model x = x_m, the
+    damping loop does nothing and the stroke reaches the reference after ``settling_samples``
+    periods and stays.
 
     Parameters
     ----------
     design_model : DesignModel
-        Resampled to the control sample time.
+        At the rate of the damping loop.
     sample_time_s : float, optional
-        Control sample time [s], a multiple of ``base_sample_time_s``; default the shortest
-        whose reference-model command for ``design_step_m`` stays within
-        ``command_fraction`` of the limit less the dead zone (:func:`settle_command`).
+        Dead-beat period [s], a multiple of the design model's sample time; default
+        :func:`choose_settling_period` for ``design_step_m``: within ``command_fraction`` of
+        the command limit less the dead zone and ``pressure_fraction`` of the chambers' room.
     measured : tuple of str, optional
-        ``MEASURED`` (stroke and pressures, default for a model with the plant's states) or
-        ``("stroke_m",)`` (default otherwise, e.g. an identified command -> stroke model).
+        ``MEASURED`` (stroke and pressures, the default for a model with the plant's states)
+        or ``("stroke_m",)`` (the default otherwise, e.g. an identified command -> stroke model:
+        the Kalman filter's velocity estimate then carries the damping).
     command_fraction : float
-        Share of the command range the reference model may use; the rest is the regulator's.
-    base_sample_time_s : float, optional
-        Interval between calls of ``step`` [s] (the runner's); default the stand's 1 / sample rate.
+        Share of the command range the reference staircase may use; the rest is the loop's.
+    pressure_fraction : float
+        Share of the chambers' room to supply and tank the move may use on the linear model
+        (:func:`choose_settling_period`); 2/3 after Merritt's rule for valve-controlled drives.
+    dead_zone : bool
+        Add the inverse of the amplifier's dead zone (``design_model.dead_zone_V``), once, at
+        the output (:class:`~tlw.design.base.DeadZoneCompensation`).
     operating_point : sequence of 3 float, optional
         Stroke [m] and pressures [Pa] of the linearisation; default the first measurement.
+    stroke_error_m : float
+        Bryson's largest acceptable stroke error [m] in the LQR weights (default 0.5 mm instead
+        of :data:`tlw.design.statefb.BRYSON`'s 1 mm: a stiffer position loop against the
+        friction, see the module docstring); the other weights are Bryson's.
+    Q, R : optional
+        LQR weights of the augmented model, replacing the default ones.
     input_noise_V : float
         Kalman process noise on the command [V], 1 sigma per sample.
-    Q, R : optional
-        LQR weights of the augmented model (default Bryson's).
     """
 
     name = "deadbeat"
@@ -530,13 +613,11 @@ class DampedDeadBeat(Controller):
     def __init__(self, design_model: DesignModel, *, sample_time_s: float | None = None,
                  measured: tuple[str, ...] | None = None, command_limit_V: float | None = None,
                  dead_zone: bool = True, design_step_m: float = 0.01, command_fraction: float = 0.8,
-                 base_sample_time_s: float | None = None, operating_point: Sequence[float] | None = None,
-                 input_noise_V: float = 0.1, bandwidth_rad_s: float = 10.0, poles=None,
-                 cancel_tol: float = 1e-2) -> None:
-        base = (1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None
-                else float(base_sample_time_s))
+                 pressure_fraction: float = 2.0 / 3.0, stroke_error_m: float = 5e-4,
+                 operating_point: Sequence[float] | None = None, Q=None, R=None,
+                 input_noise_V: float = 0.3, cancel_tol: float = 1e-2) -> None:
         limit = design_model.command_limit_V if command_limit_V is None else command_limit_V
-        super().__init__(base, limit)
+        super().__init__(design_model.sample_time_s, limit)
         self.dead_zone = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0)
         self._v_max = self.command_limit_V - self.dead_zone.width_V
         if self._v_max <= 0:
@@ -553,143 +634,222 @@ class DampedDeadBeat(Controller):
         if measured == MEASURED and not physical:
             raise DesignError(f"measured pressures need a model with the plant's states; "
                               f"{design_model.source} has others")
+        base = self.sample_time_s
         if sample_time_s is None:
-            sample_time_s = choose_settle_time(design_model, design_step_m,
-                                               command_limit_V=command_fraction * self._v_max,
-                                               base_sample_time_s=base, cancel_tol=cancel_tol)
+            sample_time_s = choose_settling_period(design_model, design_step_m,
+                                                   command_limit_V=command_fraction * self._v_max,
+                                                   pressure_fraction=pressure_fraction,
+                                                   cancel_tol=cancel_tol)
         hold = int(round(sample_time_s / base))
         if hold < 1 or not math.isclose(hold * base, sample_time_s, rel_tol=1e-9):
             raise DesignError(f"sample_time_s: expected a multiple of the base sample time {base:g} s, "
                               f"got {sample_time_s:g} s")
-        self.base_sample_time_s, self.hold_samples = base, hold
-        self.control_sample_time_s = ts = hold * base
-        self.design_model = dm = _model_at(design_model, ts)
-        self.measured, self.design_step_m = measured, float(design_step_m)
-        self.command_fraction = float(command_fraction)
-        self.A, self.B, self.C = _arrays(dm.sys_d)
-        self.K0, self.settling_samples = _settle_gain(self.A, self.B, self.C, cancel_tol)
-        self.N_x, self.N_u = tracking_gains(self.A, self.B, self.C)
-        self.bandwidth_rad_s = float(bandwidth_rad_s)
-        self.gains = place_gains(dm, default_poles(dm, bandwidth_rad_s) if poles is None else poles)
-        self.kalman = KalmanObserver(dm, measured=measured, input_noise_V=input_noise_V)
+        self.design_model, self.measured = design_model, measured
+        self.hold_samples, self.control_sample_time_s = hold, hold * base
+        self.design_step_m, self.command_fraction = float(design_step_m), float(command_fraction)
+        self.pressure_fraction = float(pressure_fraction)
+        self.polynomials = plant_polynomials(_model_at(design_model, self.control_sample_time_s),
+                                             cancel_tol=cancel_tol)
+        n = self.settling_samples = self.polynomials.order
+        levels = _command_response(self.polynomials, "ripple_free", 1.0)[:n + 1]
+        #: Taps of the reference filter u_m(k) = sum_i taps[i] r(k - i hold_samples) [V/m].
+        self.taps = _ro(np.diff(np.r_[0.0, levels]))
+        self.A, self.B, self.C = _arrays(design_model.sys_d)
+        poles, zeros = np.linalg.eigvals(self.A), _zeros(self.A, self.B, self.C)
+        pairs = []
+        for p in poles[near_cancelled(poles, zeros, cancel_tol)]:
+            q = zeros[np.argmin(np.abs(zeros - p))]
+            if abs(p.imag) < 1e-12 and abs(q.imag) < 1e-12 and abs(q) < 1.0:
+                pairs.append((float(p.real), float(q.real)))
+        #: (pole, zero) of each nearly cancelled pair the reference filter cancels exactly.
+        self.slow_pairs = tuple(pairs)
+        if Q is None:
+            if not (math.isfinite(stroke_error_m) and stroke_error_m > 0):
+                raise DesignError(f"stroke_error_m: expected a positive stroke error, got {stroke_error_m}")
+            Q = bryson_weights(design_model)[0]
+            n = self.A.shape[0]
+            Q[:n, :n] += self.C.T @ self.C * (stroke_error_m ** -2 - BRYSON["stroke_m"] ** -2)
+        self.stroke_error_m = float(stroke_error_m)
+        self.gains = lqr_gains(design_model, Q, R)
+        self.kalman = KalmanObserver(design_model, measured=measured, input_noise_V=input_noise_V)
+        self._reference = self._reference_model()
         self._op_given = None if operating_point is None else np.asarray(operating_point, float).reshape(3)
         self._reset()
 
-    # -- the law
     def _reset(self) -> None:
         self.kalman.reset()
         self._op = self._op_given
-        self._calls = 0
-        self._held = 0.0
-        self._xm = np.zeros(self.A.shape[0])
+        self._g = np.zeros(self._reference["A_g"].shape[0])
+        self._xs = np.zeros(self.A.shape[0])
         self._xi = 0.0
 
     def _step(self, reference_m: float, measurement: np.ndarray) -> float:
-        if self._calls % self.hold_samples == 0:
-            if self._op is None:
-                self._op = measurement.copy()
-            self._held = self._update(reference_m - self._op[0], measurement - self._op)
-        self._calls += 1
-        return self._held
-
-    def _update(self, r: float, z: np.ndarray) -> float:
-        g, xm = self.gains, self._xm
+        if self._op is None:
+            self._op = measurement.copy()
+        z = measurement - self._op
+        r = reference_m - self._op[0]
+        ref, g = self._reference, self.gains
+        um = float(ref["C_um"] @ self._g) + ref["D_um"] * r
+        xm = self._xs + ref["X_g"] @ self._g
         x = self.kalman.update(z[self.kalman.channels])
-        um = saturate(float(-self.K0 @ (xm - self.N_x * r) + self.N_u * r), self._v_max)
         v = float(um - g.state_gain @ (x - xm) - g.integral_gain * self._xi)
         v_eff = saturate(v, self._v_max)
         if abs(v) <= self._v_max:                        # anti-windup: hold the integral
-            self._xi += self.control_sample_time_s * (float(self.C[0] @ xm) - float(z[0]))
-        self._xm = self.A @ xm + self.B[:, 0] * um
+            self._xi += self.sample_time_s * (float(self.C[0] @ xm) - float(z[0]))
+        self._g = ref["A_g"] @ self._g + ref["B_g"] * r
+        self._xs = ref["A_s"] @ self._xs + ref["B_s"] * um
         self.kalman.predict(v_eff)
         return saturate(self.dead_zone(v_eff), self.command_limit_V)
 
-    def measurement_law(self) -> control.StateSpace:
-        """The law without saturation at the control sample time: inputs (reference_m,
-        stroke_m, pressure_1_Pa, pressure_2_Pa) as deviations from the operating point (the
-        first measurement), output the command [V] before the dead-zone compensation; states
-        (x_m, x(k|k-1), x_i), zero at the start. Pressure inputs have zero gain when only the
-        stroke is measured."""
+    def _reference_model(self) -> dict[str, Any]:
+        """The reference path r -> (u_m, x_m) at ``sample_time_s``, realised without the design
+        model's unstable poles (module docstring).
+
+        Filter state g = (s, h): s the slow pairs' (z - p) / (z - q) applied to r (output rho),
+        h = (rho(k-1), ..., rho(k - n hold)); u_m = C_um g + D_um r, the staircase taps every
+        ``hold_samples``. x_m = x_s + X_g g: x_s+ = A_s x_s + B_s u_m is the model without its
+        poles on or outside the unit circle (there A_s has 0), and each such mode lambda (the
+        integrator; gravity's negative stiffness makes it 1 + 4e-8 at 1 ms) is the FIR
+        Q(z) / z^(n hold) of h, Q the quotient of the staircase polynomial by (z - lambda): the
+        staircase has that zero (its taps are the coefficients of A(z) / B(1) on the period), so
+        the mode's pole cancels and the reference path is stable."""
+        A, B = self.A, self.B[:, 0]
+        h, nh = self.hold_samples, self.settling_samples * self.hold_samples
+        pairs = self.slow_pairs
+        m = len(pairs)
+        a_sp = np.zeros((m, m))
+        c_sp = np.array([q - p for p, q in pairs]).reshape(1, m)
+        for i, (p, q) in enumerate(pairs):            # stage i: s+ = q s + in, out = in + (q - p) s
+            a_sp[i, :i] = c_sp[0, :i]
+            a_sp[i, i] = q
+        a_g = np.zeros((m + nh, m + nh))
+        b_g = np.zeros(m + nh)
+        a_g[:m, :m], b_g[:m] = a_sp, 1.0
+        a_g[m, :m], b_g[m] = c_sp[0], 1.0                # h_1+ = rho
+        a_g[m + 1:, m:m + nh - 1] = np.eye(nh - 1)
+        t0 = float(self.taps[0])
+        c_um = np.zeros(m + nh)
+        c_um[:m] = t0 * c_sp[0]
+        dense = np.zeros(nh + 1)                          # staircase polynomial, descending powers
+        for i, t in enumerate(self.taps):
+            dense[i * h] = t
+            if i:
+                c_um[m + i * h - 1] = t
+        # modes of A on or outside the unit circle, in balanced coordinates
+        t = balance_system(A, B[:, None], self.C)
+        lam, v_s = np.linalg.eig(A * t / t[:, None])
+        w_s = np.linalg.inv(v_s)
+        p_u, x_g = np.zeros_like(A), np.zeros((A.shape[0], m + nh))
+        a_s = A.copy()
+        for k in np.flatnonzero(np.abs(lam) >= 1.0 - 1e-9):
+            if abs(lam[k].imag) > 1e-12:
+                continue
+            quotient, rem = np.polydiv(dense, [1.0, -lam[k].real])
+            if abs(rem[-1]) > 1e-8 * np.abs(dense).sum():
+                continue                                   # no cancelling zero: keep the mode
+            v, w = np.real(v_s[:, k]) * t, np.real(w_s[k]) / t
+            p_u += np.outer(v, w)
+            a_s -= lam[k].real * np.outer(v, w)
+            x_g[:, m:] += np.outer(v, (w @ B) * quotient)
+        b_s = B - p_u @ B
+        return {"A_g": a_g, "B_g": b_g, "C_um": c_um, "D_um": t0, "X_g": x_g, "A_s": a_s, "B_s": b_s}
+
+    def _regulator(self):
+        """(A, B, C, D) of the damping loop alone, measured channels (stroke, p1, p2) -> command,
+        states (x(k|k-1), x_i); and the pieces the full law adds."""
         A, B, C = self.A, self.B, self.C
         n = A.shape[0]
         cm, m = self.kalman.C, self.kalman.M
-        k, ki = self.gains.state_gain.reshape(1, n), self.gains.integral_gain
-        k0 = self.K0.reshape(1, n)
-        kr = float(self.K0 @ self.N_x) + self.N_u
-        ts = self.control_sample_time_s
-        sel = np.zeros((cm.shape[0], 4))            # measured channels of (r, s, p1, p2)
+        k, ki = self.gains.state_gain.reshape(1, n), float(self.gains.integral_gain)
+        sel = np.zeros((cm.shape[0], 3))
         for i, ch in enumerate(self.kalman.channels):
-            sel[i, 1 + ch] = 1.0
+            sel[i, ch] = 1.0
         i_mc = np.eye(n) - m @ cm
-        # v = (K - K0) x_m - K (I - M C) x_p - k_i x_i + kr r - K M z
-        c_v = np.hstack([k - k0, -k @ i_mc, [[-ki]]])
-        d_v = np.zeros((1, 4))
-        d_v[0, 0] = kr
-        d_v -= k @ m @ sel
-        b_col = B.reshape(n, 1)
-        a_l = np.block([[A - b_col @ k0, np.zeros((n, n)), np.zeros((n, 1))],
-                        [np.zeros((n, n)), A @ i_mc, np.zeros((n, 1))],
-                        [ts * C[:1], np.zeros((1, n)), np.ones((1, 1))]])
-        b_l = np.zeros((2 * n + 1, 4))
-        b_l[:n, 0] = b_col[:, 0] * kr
-        b_l[n:2 * n] = A @ m @ sel
-        b_l[2 * n, 1] = -ts
-        a_l[n:2 * n] += b_col @ c_v
-        b_l[n:2 * n] += b_col @ d_v
-        return control.ss(a_l, b_l, c_v, d_v, ts,
-                          inputs=["reference_m", *MEASURED], outputs=["command_V"])
+        c_r = np.hstack([-k @ i_mc, [[-ki]]])
+        d_r = -k @ m @ sel
+        a_r = np.block([[A @ i_mc, np.zeros((n, 1))], [np.zeros((1, n)), np.ones((1, 1))]])
+        b_r = np.vstack([A @ m @ sel, np.zeros((1, 3))])
+        b_r[n, 0] = -self.sample_time_s
+        a_r[:n] += B @ c_r
+        b_r[:n] += B @ d_r
+        return a_r, b_r, c_r, d_r
+
+    def measurement_law(self) -> control.StateSpace:
+        """The law without saturation, at ``sample_time_s``: inputs (reference_m, stroke_m,
+        pressure_1_Pa, pressure_2_Pa) as deviations from the operating point (the first
+        measurement), output the command [V] before the dead-zone compensation. States: the
+        reference filter's g, x_s (:meth:`_reference_model`), x(k|k-1), x_i, all zero at the
+        start. The pressures have zero gain when only the stroke is measured."""
+        A, B, C = self.A, self.B, self.C
+        n, ts = A.shape[0], self.sample_time_s
+        ref = self._reference
+        a_r, b_r, c_r, d_r = self._regulator()
+        k = self.gains.state_gain.reshape(1, n)
+        ng, nr = ref["A_g"].shape[0], a_r.shape[0]
+        c_um, x_g = ref["C_um"].reshape(1, ng), ref["X_g"]
+        gs, xs, xp, xi = slice(0, ng), slice(ng, ng + n), slice(ng + n, ng + 2 * n), ng + 2 * n
+        big_a = np.zeros((ng + n + nr, ng + n + nr))
+        big_b = np.zeros((ng + n + nr, 4))
+        big_a[gs, gs], big_b[gs, 0] = ref["A_g"], ref["B_g"]
+        b_s = ref["B_s"].reshape(n, 1)
+        big_a[xs, gs], big_a[xs, xs], big_b[xs, 0] = b_s @ c_um, ref["A_s"], ref["B_s"] * ref["D_um"]
+        big_a[ng + n:, ng + n:], big_b[ng + n:, 1:] = a_r, b_r
+        # v = u_m + K x_m + (the damping loop's part); the observer is driven by the whole v
+        c_ff = np.hstack([c_um + k @ x_g, k])             # u_m + K x_m on (g, x_s)
+        big_a[xp, :ng + n] += B @ c_ff
+        big_b[xp, 0] += B[:, 0] * ref["D_um"]
+        big_a[xi, gs] = ts * (C[0] @ x_g)                 # x_i+ = x_i + dt (C x_m - y)
+        big_a[xi, xs] = ts * C[0]
+        c_v = np.hstack([c_ff, c_r])
+        d_v = np.hstack([[[ref["D_um"]]], d_r])
+        return control.ss(big_a, big_b, c_v, d_v, ts, inputs=["reference_m", *MEASURED],
+                          outputs=["command_V"])
 
     def plant_with_pressures(self, design_model: DesignModel | None = None) -> control.StateSpace:
-        """The plant from the command [V] to (stroke [m], p1 [Pa], p2 [Pa]) at the control sample
-        time: the linearisation of ``design_model.params`` at its operating stroke without the
-        Coulomb friction (as :func:`~tlw.design.plant_model.design_model_from_plant`), dead zone
-        compensated; for a model without the plant's states, its stroke output and zero rows."""
+        """The plant from the command [V] to (stroke [m], p1 [Pa], p2 [Pa]) at ``sample_time_s``:
+        the linearisation of ``design_model.params`` at its operating stroke without the Coulomb
+        friction (as :func:`~tlw.design.plant_model.design_model_from_plant`), dead zone
+        compensated; for a model without the plant's states, its stroke and zero pressures."""
         dm = self.design_model if design_model is None else design_model
-        ts = self.control_sample_time_s
+        ts = self.sample_time_s
         if _is_physical(dm):
             params = dm.params.replace("cylinder", coulomb_friction_N=0.0)
-            lin = linearise(params, dm.operating_stroke_m, 0.0,
-                            outputs=MEASURED, dead_zone="compensated")
+            lin = linearise(params, dm.operating_stroke_m, 0.0, outputs=MEASURED,
+                            dead_zone="compensated")
             return control.c2d(control.ss(lin.ss.A, lin.ss.B, lin.ss.C, lin.ss.D), ts, "zoh")
-        dm = _model_at(dm, ts)
-        A, B, C = _arrays(dm.sys_d)
+        A, B, C = _arrays(_model_at(dm, ts).sys_d)
         return control.ss(A, B, np.vstack([C[:1], np.zeros((2, A.shape[0]))]), np.zeros((3, 1)), ts)
 
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
-        """The loop broken at the plant input (r = 0), L(z) = -K(z) P(z), with P the plant to the
-        measured channels (:meth:`plant_with_pressures`) and K the measurement law; 1 + L has the
-        closed loop's poles."""
-        law = self.measurement_law()
-        ctrl = control.ss(law.A, law.B[:, 1:], -law.C, -law.D[:, 1:], law.dt)
+        """The loop broken at the plant input (r = 0), L(z) = -K(z) P(z): P the plant to the
+        measured channels (:meth:`plant_with_pressures`), K the damping loop of the law (the
+        reference filter and model are not excited at r = 0); 1 + L has the closed loop's poles."""
+        a_r, b_r, c_r, d_r = self._regulator()
+        ctrl = control.ss(a_r, b_r, -c_r, -d_r, self.sample_time_s)
         return control.series(self.plant_with_pressures(design_model), ctrl)
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "structure": "finite-settling reference model + damping LQR "
-                f"from {'stroke and pressures' if self.measured == MEASURED else 'the stroke only (observer-based damping)'}",
-                "control_sample_time_s": self.control_sample_time_s,
-                "base_sample_time_s": self.base_sample_time_s, "hold_samples": self.hold_samples,
-                "settling_samples": self.settling_samples, "measured": list(self.measured),
-                "design_step_m": self.design_step_m, "command_fraction": self.command_fraction,
-                "peak_reference_command_V": settle_command(self.design_model, self.design_step_m),
-                "K0": self.K0.tolist(), "state_gain": self.gains.state_gain.tolist(),
-                "integral_gain": self.gains.integral_gain, "N_x": self.N_x.tolist(), "N_u": self.N_u,
+        how = ("stroke and chamber pressures" if self.measured == MEASURED
+               else "the stroke only (observer-based damping)")
+        return {**super().describe(),
+                "structure": f"ripple-free dead-beat reference around an LQR damping loop from {how}",
+                "control_sample_time_s": self.control_sample_time_s, "hold_samples": self.hold_samples,
+                "settling_samples": self.settling_samples,
+                "settling_time_s": self.settling_samples * self.control_sample_time_s,
+                "measured": list(self.measured), "design_step_m": self.design_step_m,
+                "command_fraction": self.command_fraction, "reference_taps": self.taps.tolist(),
+                "peak_reference_command_V": float(np.abs(np.cumsum(self.taps)).max()
+                                                  * abs(self.design_step_m)),
+                "plant_a": self.polynomials.a.tolist(), "plant_b": self.polynomials.b.tolist(),
+                "state_gain": self.gains.state_gain.tolist(), "integral_gain": self.gains.integral_gain,
                 "observer_gain": self.kalman.M.tolist(), "dead_zone_V": self.dead_zone.width_V,
+                "pressure_fraction": self.pressure_fraction, "stroke_error_m": self.stroke_error_m,
                 "operating_point": None if self._op is None else self._op.tolist()}
 
 
-def choose_settle_time(design_model: DesignModel, step_m: float, *, command_limit_V: float,
-                       base_sample_time_s: float | None = None, max_samples: int = 250,
-                       cancel_tol: float = 1e-2) -> float:
-    """The shortest multiple of the base sample time [s] (up to ``max_samples`` of it) whose
-    reference-model command (:func:`settle_command`) for ``step_m`` stays within
-    ``command_limit_V``."""
-    base = (1.0 / design_model.params.stand.sample_rate_Hz if base_sample_time_s is None
-            else float(base_sample_time_s))
-    best = math.inf
-    for k in range(1, max_samples + 1):
-        peak = settle_command(design_model, step_m, k * base, cancel_tol=cancel_tol)
-        if peak <= command_limit_V:
-            return float(round(k * base, 12))
-        best = min(best, peak)
-    raise DesignError(f"finite-settling command {best:.4g} V beyond the {command_limit_V:g} V limit "
-                      f"at every sample time up to {max_samples * base:g} s (step {step_m:g} m)")
+def default_deadbeat(design_model: DesignModel, step_m: float) -> DampedDeadBeat:
+    """The dead-beat design ``tlw design --controller deadbeat`` runs, sized for ``step_m`` [m]:
+    :class:`DampedDeadBeat` (see the module docstring for why not the ripple-free loop)."""
+    return DampedDeadBeat(design_model, design_step_m=step_m)
+
+

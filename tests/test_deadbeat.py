@@ -182,15 +182,12 @@ def test_bad_settings_raise_design_errors(kwargs, message):
 
 
 def test_loop_transfer_shows_the_fragility():
-    """1 + L has all its roots at z = 0 (finite settling), and the loop's gain margins bracket
-    1 within about +-9 %: the number behind the nonlinear plant's failure of dead-beat."""
-    import numpy as np
-    from tlw.design.catalogue import build_controller
+    """1 + L has all its roots at z = 0 (finite settling), and the ripple-free loop's gain
+    margins bracket 1 within about +-9 %: the number behind the nonlinear plant's failure of
+    the dead-beat loop, and why the default puts finite settling around a damped loop instead."""
     from tlw.design.metrics import loop_margins
-    from tlw.design.plant_model import design_model_from_plant
-    from tlw.plant import load_params
-    dm = design_model_from_plant(load_params())
-    c = build_controller("deadbeat", dm)
+    ts = choose_sample_time(DM, 0.01, "ripple_free", command_limit_V=DM.command_limit_V)
+    c = DeadBeat(DM, variant="ripple_free", sample_time_s=ts)
     loop = c.loop_transfer()
     char = np.polyadd(loop.den[0][0], loop.num[0][0])
     roots = np.roots(char / char[0])
