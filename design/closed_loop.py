@@ -191,6 +191,11 @@ class ClosedLoopResult:
                 object.__setattr__(self, f.name, readonly(getattr(self, f.name)))
         object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
 
+    def __reduce__(self):          # mappingproxy does not pickle; rebuild from plain values
+        return (ClosedLoopResult, (self.time_s, self.reference_m, self.stroke_m, self.measured,
+                                   self.command_V, self.states, self.saturated,
+                                   dict(self.settings)))
+
     @property
     def pressures_Pa(self) -> np.ndarray:
         """(n, 2) chamber pressures [Pa]: true for the nonlinear plant, measured for the linear."""

@@ -32,7 +32,7 @@ from .verification import PlantVerification, verify_on_plant
 
 __all__ = ["DEFAULT_SCENARIO", "ControllerEvaluation", "evaluate_controller", "paper_findings",
            "controller_margins", "run_row", "judged_run", "relative_spread", "warm_start_sweep",
-           "gating_failures",
+           "gating_failures", "matched_deadbeat_sweep",
            "MASS_FACTORS", "FORCES_N", "DISTURBANCES_N", "DISTURBANCE_TIME_S"]
 
 #: The nominal task: a 10 mm step from mid-stroke at 0.2 s at the stand's rate, with the
@@ -239,6 +239,28 @@ def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT
     return pd.DataFrame(rows)
 
 
+def matched_deadbeat_sweep(pi: ControllerEvaluation, deadbeat: ControllerEvaluation,
+                           dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
+                           mass_factors: Sequence[float] = MASS_FACTORS) -> tuple[float, pd.DataFrame]:
+    """The dead-beat slowed to the PI's speed, over the mass sweep: its period scaled by the
+    ratio of the two nominal rise times (a finite-settling response's rise time is
+    proportional to its period), so that the comparison of sensitivities is at comparable
+    bandwidth, not a fast dead-beat against a slow PI. Returns (period [s], sweep)."""
+    from .deadbeat import DampedDeadBeat
+    rise_pi, rise_db = pi.nominal_metrics["rise_time_s"], deadbeat.nominal_metrics["rise_time_s"]
+    period = deadbeat.description.get("control_sample_time_s")
+    if not (rise_pi and rise_db and period):
+        raise DesignError("deadbeat, pi: expected nominal rise times and the dead-beat period")
+    ts = dm.sample_time_s
+    period = max(ts, round(period * rise_pi / rise_db / ts) * ts)
+    controller = DampedDeadBeat(dm, sample_time_s=period, design_step_m=STEP_M)
+    rows = []
+    for factor, variant in load_mass_variants(dm.params, mass_factors):
+        res, v = judged_run(controller, variant, scenario)
+        rows.append({"mass_factor": float(factor), **run_row(res, v)})
+    return float(period), pd.DataFrame(rows)
+
+
 def relative_spread(frame: pd.DataFrame, key: str, nominal: float | None) -> float | None:
     """(max - min) / |nominal| of a metric over a sweep; None if any run lacks the figure
     (a run that did not settle has no settling time: the sweep is not comparable) or the
@@ -259,7 +281,9 @@ def _offset_class(ev: ControllerEvaluation) -> float | None:
 
 def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
                    resolution_m: float = 0.5e-6,
-                   adaptive_warm: pd.DataFrame | None = None) -> list[dict[str, Any]]:
+                   adaptive_warm: pd.DataFrame | None = None,
+                   deadbeat_matched: tuple[float, pd.DataFrame] | None = None
+                   ) -> list[dict[str, Any]]:
     """The paper's four findings (Sec. 4), each judged on the verdicts and figures here.
 
     ``holds`` is True, False, or None where the runs cannot decide (for example every
@@ -267,7 +291,8 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
     runs; sensitivity is the relative spread (max - min) / nominal of a metric over the
     0.5x-2x load-mass sweep, computed only when every run of the sweep settled.
     ``adaptive_warm`` (:func:`warm_start_sweep`) adds the adaptive controller's warm start
-    to finding (b) beside its cold start.
+    to finding (b) beside its cold start; ``deadbeat_matched`` (:func:`matched_deadbeat_sweep`)
+    the dead-beat at the PI's speed to finding (d).
     """
     ev = evaluations
     out = []
@@ -321,13 +346,27 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
             "fuzzy's steady-state offset against the others' (not settled counts as inaccurate)",
             {"fuzzy_abs_offset_m": f, "rank_by_offset": ranked})
     if "deadbeat" in ev and "pi" in ev:
-        db, pi = sweep["deadbeat"], sweep["pi"]
-        keys = [k for k in db if db[k] is not None and pi[k] is not None]
-        holds = (None if not keys or failed["deadbeat"] or failed["pi"]
-                 else all(db[k] < pi[k] for k in keys))
+        comparisons = {"at its own tuning": ev["deadbeat"].mass_sweep}
+        if deadbeat_matched is not None:
+            period, frame = deadbeat_matched
+            comparisons[f"slowed to the PI's rise time ({1e3 * period:.0f} ms period)"] = frame
+        pi_frame, pi_nom = ev["pi"].mass_sweep, ev["pi"].nominal_metrics
+        verdicts, evidence = [], {"pi": {"relative_spread": sweep["pi"], "failed_runs": failed["pi"]}}
+        for label, frame in comparisons.items():
+            nominal = frame.loc[(frame["mass_factor"] - 1.0).abs().idxmin()]
+            spread = {k: relative_spread(frame, k, nominal[k]) for k in ("settling_time_s",
+                                                                         "overshoot_pct", "iae")}
+            keys = [k for k in spread if spread[k] is not None and sweep["pi"][k] is not None]
+            verdicts.append(None if not keys else all(spread[k] < sweep["pi"][k] for k in keys))
+            evidence[f"deadbeat {label}"] = {
+                "relative_spread": spread, "compared": keys,
+                "failed_runs": int((~frame["passed"].astype(bool)).sum())}
+        holds = None if any(v is None for v in verdicts) else all(verdicts)
+        del pi_frame, pi_nom
         add("(d) dead-beat is less sensitive to parameter changes than PI", holds,
-            "relative spread of settling time, overshoot and IAE over the 0.5x-2x mass sweep, "
-            "every run settled; undecided if either failed a run",
-            {"relative_spread": {"deadbeat": db, "pi": pi},
-             "failed_runs": {"deadbeat": failed["deadbeat"], "pi": failed["pi"]}})
+            "relative spread (max - min) / nominal over the 0.5x-2x mass sweep of every figure "
+            "both sweeps have for every run (settling time only if all settled; IAE and "
+            "overshoot always), for the dead-beat at its own tuning and slowed to the PI's rise "
+            "time; holds if smaller in every compared figure in both",
+            evidence)
     return out

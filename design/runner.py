@@ -25,6 +25,7 @@ sample at ``force_step_time_s`` on, the slot ``P_F_EXT`` of the packed parameter
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -100,7 +101,9 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         ``"compiled"``: the whole loop compiled (:mod:`tlw.design.fastloop`; PI/PID, state
         feedback with its Kalman observer, the MPC's active-set path), the same run to 1e-9 V;
         ``"python"``: the controller's ``step`` called each sample (any controller);
-        ``"auto"`` (default): compiled where it is supported, on the nonlinear plant.
+        ``"auto"`` (default): compiled where it is supported, on the nonlinear plant, unless
+        the environment sets ``TLW_CLOSED_LOOP=python`` (what the benchmarks use to measure
+        both paths of a whole job in one run).
 
     Returns
     -------
@@ -118,6 +121,8 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         raise DesignError(f"path: expected one of {list(PATHS)}, got {path!r}")
     if path == "compiled" and plant != "nonlinear":
         raise DesignError(f"path='compiled': expected plant='nonlinear', got {plant!r}")
+    if path == "auto" and os.environ.get("TLW_CLOSED_LOOP") == "python":
+        path = "python"
     if path == "compiled" or (path == "auto" and plant == "nonlinear"
                               and fastloop.supports(controller)):
         return fastloop.run_closed_loop_compiled(controller, params, scenario, rtol=rtol,

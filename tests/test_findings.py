@@ -35,17 +35,36 @@ def test_a_holds_or_not_by_the_settled_offsets():
     assert found["holds"] is False and found["evidence"]["not_settled"] == ["pi"]
 
 
-def test_d_compares_relative_spreads_and_refuses_failed_sweeps():
+def test_d_compares_relative_spreads_of_the_figures_both_sweeps_have():
     flat = _ev("deadbeat", sweep_settling=(0.30, 0.30, 0.33))
     steep = _ev("pi", sweep_settling=(0.4, 0.5, 0.9), iae=(1e-3, 1.2e-3, 2e-3),
                 overshoot=(1.0, 2.0, 4.0))
     found = _finding(paper_findings({"pi": steep, "deadbeat": flat}), "d")
     assert found["holds"] is True
+    own = found["evidence"]["deadbeat at its own tuning"]
     # (0.33 - 0.30) / 0.30 = 0.1 and (0.9 - 0.4) / 0.5 = 1.0
-    assert found["evidence"]["relative_spread"]["deadbeat"]["settling_time_s"] == pytest.approx(0.1)
-    assert found["evidence"]["relative_spread"]["pi"]["settling_time_s"] == pytest.approx(1.0)
-    failing = _ev("deadbeat", sweep_passed=(True, True, False))
-    assert _finding(paper_findings({"pi": steep, "deadbeat": failing}), "d")["holds"] is None
+    assert own["relative_spread"]["settling_time_s"] == pytest.approx(0.1)
+    assert found["evidence"]["pi"]["relative_spread"]["settling_time_s"] == pytest.approx(1.0)
+    assert own["compared"] == ["settling_time_s", "overshoot_pct", "iae"]
+    # A sweep with a run that never settled has no settling-time spread: the figure drops out
+    # of the comparison, the others decide; here the dead-beat's IAE spreads more: no.
+    unsettled = _ev("deadbeat", sweep_settling=(0.3, 0.3, None), sweep_passed=(True, True, False),
+                    iae=(1e-3, 1e-3, 3e-3))
+    found = _finding(paper_findings({"pi": steep, "deadbeat": unsettled}), "d")
+    assert found["evidence"]["deadbeat at its own tuning"]["compared"] == ["overshoot_pct", "iae"]
+    assert found["holds"] is False
+
+
+def test_d_is_judged_at_the_pis_speed_too():
+    steep = _ev("pi", sweep_settling=(0.4, 0.5, 0.9), iae=(1e-3, 1.2e-3, 2e-3),
+                overshoot=(1.0, 2.0, 4.0))
+    fast = _ev("deadbeat", sweep_settling=(0.30, 0.30, 0.33))
+    slow = _ev("deadbeat", sweep_settling=(1.0, 2.0, 4.0)).mass_sweep     # spreads 1.5 > 1.0
+    found = _finding(paper_findings({"pi": steep, "deadbeat": fast},
+                                    deadbeat_matched=(0.4, slow)), "d")
+    assert found["holds"] is False
+    assert any(k.startswith("deadbeat slowed to the PI's rise time (400 ms")
+               for k in found["evidence"])
 
 
 def test_relative_spread_needs_every_run():

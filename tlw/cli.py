@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample-time", type=float, metavar="T", help="controller sample time [s] (default: the stand's)")
     p.add_argument("--out", default="design_out", metavar="DIR", help="output directory (default design_out)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="local processes for several designs (default: all cores)")
     p.add_argument("--no-gate", dest="gate", action="store_false",
                    help="exit 0 even when a design fails its verification (the verdicts are still printed)")
     p.add_argument("--json", action="store_true")
@@ -236,7 +238,8 @@ def _cmd_design(args) -> int:
     from tlw.design_job import run_design
     summary = run_design(args.controller, model=args.model, params_file=args.params,
                          sample_time_s=args.sample_time, out=Path(args.out), force=args.force,
-                         gate=args.gate, progress=lambda text: print(text, file=sys.stderr, flush=True))
+                         gate=args.gate, workers=args.workers,
+                         progress=lambda text: print(text, file=sys.stderr, flush=True))
     _emit(args, summary, summary.pop("text"))
     return 0 if summary["passed"] or not args.gate else 1
 

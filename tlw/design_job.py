@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import io
 import json
+import multiprocessing
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +17,8 @@ from matplotlib.figure import Figure
 
 from tlw.design.base import DesignError
 from tlw.design.catalogue import CONTROLLER_NAMES
-from tlw.design.evaluate import evaluate_controller, paper_findings, warm_start_sweep
+from tlw.design.evaluate import (evaluate_controller, matched_deadbeat_sweep, paper_findings,
+                                 warm_start_sweep)
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
 from tlw.design.loopplots import plot_loop_views
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
@@ -88,17 +92,53 @@ def _nominal_line(name: str, ev) -> str:
             f"{sum(~ev.force_sweep['passed'].astype(bool))}/{len(ev.force_sweep)} force runs failed)")
 
 
+def _evaluate_one(name: str, dm):
+    try:
+        return name, evaluate_controller(name, dm)
+    except DesignError as exc:
+        return name, exc
+
+
+def _evaluate_all(names, dm, workers: int | None, progress):
+    """(name, ControllerEvaluation or DesignError) for each name, as they finish: in this
+    process for one design or one worker, else on local worker processes (each evaluation is
+    seeded and independent, so the results do not depend on the number of workers)."""
+    n = min(len(names), workers or os.cpu_count() or 1)
+    if n <= 1:
+        for name in names:
+            if progress:
+                progress(f"designing and verifying {name} ...")
+            yield _evaluate_one(name, dm)
+        return
+    if progress:
+        progress(f"designing and verifying {', '.join(names)} on {n} processes ...")
+    ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods()
+                                      else "spawn")
+    with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+        futures = [pool.submit(_evaluate_one, name, dm) for name in names]
+        for fut in as_completed(futures):
+            name, outcome = fut.result()
+            if progress:
+                state = "failed to design" if isinstance(outcome, DesignError) else (
+                    "passed" if outcome.passed else "FAILED its verification")
+                progress(f"  {name} {state}")
+            yield name, outcome
+
+
 def run_design(controller: str, *, model: str | None, params_file: str | None,
                sample_time_s: float | None, out: Path, force: bool, gate: bool = True,
-               progress=None) -> dict:
+               progress=None, workers: int | None = None) -> dict:
     """Design, evaluate and write; ``summary["passed"]`` is False when a requested design
-    failed its verification (the CLI then exits 1 unless ``gate`` is False)."""
+    failed its verification (the CLI then exits 1 unless ``gate`` is False). ``workers``:
+    local processes for several designs (default: the machine's cores)."""
     names = list(CONTROLLER_NAMES) if controller == "all" else [controller]
     unknown = [n for n in names if n not in CONTROLLER_NAMES]
     if unknown:
         raise DesignError(f"--controller: expected one of {[*CONTROLLER_NAMES, 'all']}, got {controller!r}")
     if sample_time_s is not None and not (np.isfinite(sample_time_s) and sample_time_s > 0):
         raise DesignError(f"--sample-time: expected a positive time [s], got {sample_time_s}")
+    if workers is not None and workers < 1:
+        raise DesignError(f"--workers: expected a positive number of processes, got {workers}")
     params = load_params(params_file)
     dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
           else design_model_from_plant(params, sample_time_s=sample_time_s))
@@ -112,16 +152,15 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         check_output_path(t, force=force)
     t0 = time.perf_counter()
     evaluations, warnings, design_failures = {}, [], {}
-    for name in names:
-        if progress:
-            progress(f"designing and verifying {name} ...")
-        try:
-            evaluations[name] = evaluate_controller(name, dm)
-        except DesignError as exc:
+    for name, outcome in _evaluate_all(names, dm, workers, progress):
+        if isinstance(outcome, DesignError):
             if controller != "all":
-                raise
-            design_failures[name] = str(exc)     # one design failing does not stop the others
-            warnings.append(f"{name}: design failed: {exc}")
+                raise outcome
+            design_failures[name] = str(outcome)   # one design failing does not stop the others
+            warnings.append(f"{name}: design failed: {outcome}")
+        else:
+            evaluations[name] = outcome
+    evaluations = {n: evaluations[n] for n in names if n in evaluations}
     elapsed = time.perf_counter() - t0
     rows = []
     for name, ev in evaluations.items():
@@ -138,7 +177,12 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
             if progress:
                 progress("adaptive controller from a warm start over the mass sweep ...")
             warm = warm_start_sweep("adaptive", dm)
-        findings = paper_findings(evaluations, adaptive_warm=warm)
+        matched = None
+        if "deadbeat" in evaluations and "pi" in evaluations:
+            if progress:
+                progress("dead-beat slowed to the PI's speed over the mass sweep ...")
+            matched = matched_deadbeat_sweep(evaluations["pi"], evaluations["deadbeat"], dm)
+        findings = paper_findings(evaluations, adaptive_warm=warm, deadbeat_matched=matched)
     passed = not design_failures and all(ev.passed for ev in evaluations.values())
     summary = {"design_model": dm.source, "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
                "passed": passed, "gate": gate,
