@@ -23,6 +23,7 @@ from tlw.plant.params import PlantParams
 from tlw.plant.standdata import StandData
 
 __all__ = ["Scenario", "ClosedLoopResult", "SettleRule", "SETTLE_RULE", "stop_reason",
+           "sustained_oscillation",
            "noise_stream", "mid_stroke", "first_index", "readonly"]
 
 def readonly(a) -> np.ndarray:
@@ -268,7 +269,9 @@ class SettleRule:
     peak-to-peak there is at most ``limit_cycle_pp_m`` and the means of the two halves of the
     window differ by at most ``drift_m`` (a slow integral transient is still drifting; at
     0.05 um per half second an exponential tail is within about one encoder count of its end
-    for time constants up to 5 s)."""
+    for time constants up to 5 s). It also stops once the outcome is certain: an end stop, an
+    error beyond ``diverged_factor`` steps, a sustained oscillation (``cycle_windows_holds``) or
+    a stroke stuck outside the band (``stuck_holds``)."""
 
     check_every_s: float = 0.25
     hold_s: float = 1.0
@@ -277,6 +280,15 @@ class SettleRule:
     limit_cycle_pp_m: float = 10e-6
     drift_m: float = 0.05e-6
     diverged_factor: float = 3.0
+    #: Windows, in holds, over which a limit cycle is certain: at least 8 crossings of the
+    #: window's mean (4 periods), both halves swinging above ``limit_cycle_pp_m`` and the
+    #: second half's swing at least ``sustained_ratio`` of the first's (a decaying ringing
+    #: goes on to rest; a limit cycle does not decay).
+    cycle_windows_holds: tuple[int, ...] = (8, 16)
+    sustained_ratio: float = 0.9
+    #: Holds at rest (peak-to-peak at most 2 band floors) outside the band after which the
+    #: stroke is stuck (friction holds it; nothing in the loop moves it).
+    stuck_holds: int = 5
 
 
 #: The stopping rule of runs that last until settled.
@@ -295,11 +307,34 @@ def stop_reason(stroke: np.ndarray, k: int, target: float, step: float, rule: Se
         return "diverged"
     if k + 1 < n_hold:
         return None
-    w = stroke[k + 1 - n_hold:k + 1]
     band = max(rule.settling_band * abs(step), rule.band_floor_m)
+    n_stuck = rule.stuck_holds * n_hold
+    if k + 1 >= n_stuck:
+        w = stroke[k + 1 - n_stuck:k + 1]
+        if np.ptp(w) <= 2.0 * rule.band_floor_m and np.min(np.abs(w - target)) > band:
+            return "stuck"
+    for holds in rule.cycle_windows_holds:
+        n_w = holds * n_hold
+        if k + 1 >= n_w and sustained_oscillation(stroke[k + 1 - n_w:k + 1],
+                                                  rule.limit_cycle_pp_m, rule.sustained_ratio):
+            return "limit cycle"
+    w = stroke[k + 1 - n_hold:k + 1]
     if np.max(np.abs(w - target)) > band or np.max(w) - np.min(w) > rule.limit_cycle_pp_m:
         return None
     half = n_hold // 2
     if abs(float(np.mean(w[half:]) - np.mean(w[:half]))) > rule.drift_m:
         return None
     return "settled"
+
+
+def sustained_oscillation(y: np.ndarray, pp_m: float, ratio: float, crossings: int = 8) -> bool:
+    """y swings about its mean at least ``crossings`` times, both halves by more than
+    ``pp_m`` peak-to-peak, the second at least ``ratio`` of the first (not decaying)."""
+    d = y - np.mean(y)
+    sgn = np.sign(d)
+    sgn = sgn[sgn != 0]
+    if np.count_nonzero(sgn[1:] != sgn[:-1]) < crossings:
+        return False
+    half = y.size // 2
+    first, second = float(np.ptp(y[:half])), float(np.ptp(y[half:]))
+    return first > pp_m and second > pp_m and second >= ratio * first

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from tlw.design.base import DesignError
+from tlw.design.closed_loop import SETTLE_RULE, sustained_oscillation
 from tlw.design.metrics import step_metrics
 
 __all__ = ["STATUSES", "VerdictSettings", "Verdict", "judge", "judge_arrays", "is_settled"]
@@ -277,10 +278,19 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
     settled = is_settled(ta, ya, target, band, s.hold_s, s.limit_cycle_pp_m)
     # An oscillation that persists to the end (the last third of the tail still swings) is a
     # limit cycle even if the stroke happens to be in the band: a stick-slip hunt rests
-    # between its slips. Ringing that has died out is not.
+    # between its slips. Ringing that has died out is not. A slow hunt shows its periods only
+    # in a longer window: the runner's sustained-oscillation windows are tried too.
     k3 = kt + 2 * (n - kt) // 3
     persists = not came_to_rest and freq is not None and pp > s.limit_cycle_pp_m and \
         float(np.ptp(y[k3:])) > 0.5 * s.limit_cycle_pp_m
+    if not came_to_rest and not persists:
+        for w_s in SETTLE_RULE.cycle_windows_holds:
+            kw = int(np.searchsorted(t, t[-1] - w_s * SETTLE_RULE.hold_s))
+            if kw >= k0 and sustained_oscillation(y[kw:], s.limit_cycle_pp_m,
+                                                  SETTLE_RULE.sustained_ratio):
+                persists, tail_s = True, float(t[-1] - t[kw])
+                pp, freq = _oscillation(t[kw:], y[kw:])
+                break
     if max_err > s.diverged_factor * max(abs(step), 1e-3):
         status = "diverged"
     elif contact:

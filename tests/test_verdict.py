@@ -8,6 +8,7 @@ import pytest
 
 from tlw.design.base import DesignError
 from tlw.design.catalogue import build_controller
+from tlw.design.closed_loop import SETTLE_RULE, stop_reason, sustained_oscillation
 from tlw.design.pid import PI
 from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
@@ -159,3 +160,32 @@ def test_an_aggressive_pi_is_judged_a_limit_cycle_or_divergence_on_the_plant(pla
                                                until_settled=True, max_duration_s=4.0))
     v = judge(res)
     assert not v.passed and v.status in ("limit_cycle", "diverged", "end_stop")
+
+
+# --- the runner's early stops ----------------------------------------------------------------
+
+def test_sustained_oscillation_is_told_from_decaying_ringing():
+    t = np.arange(0.0, 8.0, DT)
+    cycle = S0 + 20e-6 * np.sin(2 * math.pi * 3.0 * t)
+    ringing = S0 + 60e-6 * np.exp(-t / 3.0) * np.sin(2 * math.pi * 3.0 * t)
+    assert sustained_oscillation(cycle, 10e-6, 0.9)
+    # The second half swings exp(-4/3) = 0.26 of the first: it is going to rest.
+    assert not sustained_oscillation(ringing, 10e-6, 0.9)
+    assert not sustained_oscillation(S0 + 4e-6 * np.sin(2 * math.pi * 3.0 * t), 10e-6, 0.9)
+
+
+def test_stop_reasons_on_known_records():
+    n_hold = 1000                                   # 1 s at 1 kHz
+    rule = SETTLE_RULE
+    t = np.arange(0.0, 20.0, DT)
+    target, step = S0 + STEP, STEP
+    k = t.size - 1
+    stuck = np.full(t.size, S0 + 0.5 * STEP)        # at rest half way: 5 mm outside the band
+    assert stop_reason(stuck, k, target, step, rule, RANGE, n_hold) == "stuck"
+    cycle = target + 30e-6 * np.sin(2 * math.pi * 2.0 * t)
+    assert stop_reason(cycle, k, target, step, rule, RANGE, n_hold) == "limit cycle"
+    rest = np.full(t.size, target - 0.3e-6)
+    assert stop_reason(rest, k, target, step, rule, RANGE, n_hold) == "settled"
+    creep = target - 50e-6 * np.exp(-t / 5.0)       # still drifting 0.5 um per half second
+    assert stop_reason(creep, 8000, target, step, rule, RANGE, n_hold) is None
+    assert stop_reason(np.full(t.size, RANGE[1]), k, target, step, rule, RANGE, n_hold) == "end stop"

@@ -3,6 +3,7 @@ the controllers (JSON), the metrics (JSON, CSV) and the plots."""
 
 from __future__ import annotations
 
+import copyreg
 import io
 import json
 import multiprocessing
@@ -11,6 +12,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import control
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
@@ -90,6 +92,20 @@ def _nominal_line(name: str, ev) -> str:
     return (f"  {name:9s} {verdict}  nominal: {v.summary()}  (IAE {m['iae']:.3e} m s; "
             f"{sum(~ev.mass_sweep['passed'].astype(bool))}/{len(ev.mass_sweep)} mass-sweep and "
             f"{sum(~ev.force_sweep['passed'].astype(bool))}/{len(ev.force_sweep)} force runs failed)")
+
+
+def _state_space(a, b, c, d, dt):
+    return control.ss(a, b, c, d, dt)
+
+
+def _transfer_function(num, den, dt):
+    return control.tf(num, den, dt)
+
+
+# python-control's systems keep lambdas and do not pickle; the evaluations that come back
+# from the worker processes carry them (loop transfers for the plots), by their matrices.
+copyreg.pickle(control.StateSpace, lambda s: (_state_space, (s.A, s.B, s.C, s.D, s.dt)))
+copyreg.pickle(control.TransferFunction, lambda s: (_transfer_function, (s.num, s.den, s.dt)))
 
 
 def _evaluate_one(name: str, dm):
