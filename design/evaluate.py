@@ -201,6 +201,8 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
         failures += [f"force step {value:+g} N at {DISTURBANCE_TIME_S:g} s: {f}" for f in v.failures]
     force = pd.DataFrame(force_rows)
     for frame in (mass, force):
+        if frame.empty:
+            continue
         for key in ("overshoot_pct", "settling_time_s", "iae", "abs_offset"):
             nominal_value = nominal_metrics[key]
             values = pd.to_numeric(frame[key], errors="coerce")

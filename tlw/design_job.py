@@ -94,6 +94,20 @@ def _nominal_line(name: str, ev) -> str:
             f"{sum(~ev.force_sweep['passed'].astype(bool))}/{len(ev.force_sweep)} force runs failed)")
 
 
+def _plant_line(ev) -> str | None:
+    """The plant verification in one line: the worst margins over the plant's points."""
+    pv = ev.plant_verification
+    if pv is None:
+        return None
+    w = pv.worst()
+    thin = sum(1 for p in pv.plant_points if p.failures)
+    return (f"      on the plant ({len(pv.plant_points)} linearisations): worst |GM| "
+            f"{w['gain_margin_dB']:.1f} dB, PM {w['phase_margin_deg']:.1f} deg, disk "
+            f"{w['disk_margin']:.2f}, max |S| {w['peak_sensitivity']:.2f}; "
+            + ("all meet the targets" if not thin else
+               f"{thin} below the targets (design.json)"))
+
+
 def _state_space(a, b, c, d, dt):
     return control.ss(a, b, c, d, dt)
 
@@ -102,41 +116,70 @@ def _transfer_function(num, den, dt):
     return control.tf(num, den, dt)
 
 
-# python-control's systems keep lambdas and do not pickle; the evaluations that come back
-# from the worker processes carry them (loop transfers for the plots), by their matrices.
-copyreg.pickle(control.StateSpace, lambda s: (_state_space, (s.A, s.B, s.C, s.D, s.dt)))
-copyreg.pickle(control.TransferFunction, lambda s: (_transfer_function, (s.num, s.den, s.dt)))
+def _picklable_systems() -> None:
+    """python-control's systems keep lambdas and do not pickle; the evaluations that come
+    back from the worker processes carry them (loop transfers for the plots): send them by
+    their matrices, for every StateSpace and TransferFunction class there is (subclasses
+    included: copyreg matches exact types)."""
+    def classes(base):
+        out = [base]
+        for sub in base.__subclasses__():
+            out += classes(sub)
+        return out
+    for cls in classes(control.StateSpace):
+        copyreg.pickle(cls, lambda s: (_state_space, (s.A, s.B, s.C, s.D, s.dt)))
+    for cls in classes(control.TransferFunction):
+        copyreg.pickle(cls, lambda s: (_transfer_function, (s.num, s.den, s.dt)))
 
 
 def _evaluate_one(name: str, dm):
     try:
-        return name, evaluate_controller(name, dm)
+        outcome = evaluate_controller(name, dm)
+    except DesignError as exc:
+        outcome = exc
+    _picklable_systems()
+    return name, outcome
+
+
+def _warm_adaptive(name: str, dm):
+    try:
+        return name, warm_start_sweep("adaptive", dm)
     except DesignError as exc:
         return name, exc
 
 
-def _evaluate_all(names, dm, workers: int | None, progress):
-    """(name, ControllerEvaluation or DesignError) for each name, as they finish: in this
-    process for one design or one worker, else on local worker processes (each evaluation is
-    seeded and independent, so the results do not depend on the number of workers)."""
-    n = min(len(names), workers or os.cpu_count() or 1)
+#: The task that adds the adaptive controller's warm start to the paper's finding (b).
+WARM_ADAPTIVE = "adaptive (warm start)"
+
+
+def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bool = False):
+    """(name, ControllerEvaluation or DesignError) for each name, as they finish, and with
+    ``warm_adaptive`` (WARM_ADAPTIVE, DataFrame or DesignError) too: in this process for one
+    task or one worker, else on local worker processes (each task is seeded and independent,
+    so the results do not depend on the number of workers)."""
+    tasks = [(_evaluate_one, name) for name in names]
+    if warm_adaptive:
+        tasks.append((_warm_adaptive, WARM_ADAPTIVE))
+    n = min(len(tasks), workers or os.cpu_count() or 1)
     if n <= 1:
-        for name in names:
+        for fn, name in tasks:
             if progress:
-                progress(f"designing and verifying {name} ...")
-            yield _evaluate_one(name, dm)
+                progress(f"designing and verifying {name} ..." if fn is _evaluate_one
+                         else f"{name} over the mass sweep ...")
+            yield fn(name, dm)
         return
     if progress:
         progress(f"designing and verifying {', '.join(names)} on {n} processes ...")
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods()
                                       else "spawn")
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        futures = [pool.submit(_evaluate_one, name, dm) for name in names]
+        futures = [pool.submit(fn, name, dm) for fn, name in tasks]
         for fut in as_completed(futures):
             name, outcome = fut.result()
             if progress:
-                state = "failed to design" if isinstance(outcome, DesignError) else (
-                    "passed" if outcome.passed else "FAILED its verification")
+                state = ("failed: " + str(outcome) if isinstance(outcome, DesignError)
+                         else "done" if name == WARM_ADAPTIVE
+                         else "passed" if outcome.passed else "FAILED its verification")
                 progress(f"  {name} {state}")
             yield name, outcome
 
@@ -168,8 +211,14 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         check_output_path(t, force=force)
     t0 = time.perf_counter()
     evaluations, warnings, design_failures = {}, [], {}
-    for name, outcome in _evaluate_all(names, dm, workers, progress):
-        if isinstance(outcome, DesignError):
+    warm = None
+    for name, outcome in _evaluate_all(names, dm, workers, progress,
+                                       warm_adaptive=controller == "all" and "adaptive" in names):
+        if name == WARM_ADAPTIVE:
+            warm = None if isinstance(outcome, DesignError) else outcome
+            if warm is None:
+                warnings.append(f"{WARM_ADAPTIVE}: {outcome}")
+        elif isinstance(outcome, DesignError):
             if controller != "all":
                 raise outcome
             design_failures[name] = str(outcome)   # one design failing does not stop the others
@@ -177,7 +226,6 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         else:
             evaluations[name] = outcome
     evaluations = {n: evaluations[n] for n in names if n in evaluations}
-    elapsed = time.perf_counter() - t0
     rows = []
     for name, ev in evaluations.items():
         rows.append({"controller": name, "case": "nominal", "mass_factor": 1.0, **ev.nominal_metrics})
@@ -188,17 +236,14 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         warnings += list(ev.warnings)
     findings = []
     if controller == "all":
-        warm = None
-        if "adaptive" in evaluations:
-            if progress:
-                progress("adaptive controller from a warm start over the mass sweep ...")
-            warm = warm_start_sweep("adaptive", dm)
+        warm = warm if "adaptive" in evaluations else None
         matched = None
         if "deadbeat" in evaluations and "pi" in evaluations:
             if progress:
                 progress("dead-beat slowed to the PI's speed over the mass sweep ...")
             matched = matched_deadbeat_sweep(evaluations["pi"], evaluations["deadbeat"], dm)
         findings = paper_findings(evaluations, adaptive_warm=warm, deadbeat_matched=matched)
+    elapsed = time.perf_counter() - t0
     passed = not design_failures and all(ev.passed for ev in evaluations.values())
     summary = {"design_model": dm.source, "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
                "passed": passed, "gate": gate,
@@ -243,6 +288,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     lines = [f"designed from {dm.source}; sample time {dm.sample_time_s:g} s; {elapsed:.1f} s"]
     for name, ev in evaluations.items():
         lines.append(_nominal_line(name, ev))
+        if (plant := _plant_line(ev)) is not None:
+            lines.append(plant)
         for f in ev.failures[:3]:
             lines.append(f"      {f}")
         if len(ev.failures) > 3:
@@ -253,7 +300,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         verdict = {True: "holds", False: "does not hold", None: "undecided"}[f["holds"]]
         lines.append(f"  finding {f['claim']}: {verdict}")
     for w in warnings:
-        lines.append(f"  warning: {w}")
+        if ": plant verification: " not in w:       # those are summarised per controller
+            lines.append(f"  warning: {w}")
     if not passed:
         failed = [n for n, ev in evaluations.items() if not ev.passed] + list(design_failures)
         lines.append(f"verification FAILED for {', '.join(failed)}"
