@@ -7,8 +7,11 @@ seed 3, encoder and ADC quantisation) on the nonlinear plant through
 CPU time (``time.process_time``, the whole call) of ``--repeat`` runs after one warm-up run of
 each path (the first compiled call compiles or loads the cache), the paths taking turns;
 median, min and max. The
-floor is the plant alone: the same compiled plant step (``_step_one``) driven by the run's
-commands in a compiled loop. Also the largest command and stroke differences between the paths.
+floor is the plant alone: the compiled loop's plant step (``_step_into``, allocation-free)
+driven by the run's commands in a compiled loop, and beside it the allocating ``_step_one``
+it replaced (the same bits). Also the largest command and stroke differences between the
+paths. A controller without a compiled law (the catalogue's "adaptive") gets the Python path
+only.
 
     python benchmarks/closed_loop_paths.py [--repeat 5] [--controllers pi lqr]
 
@@ -29,21 +32,34 @@ from tlw.design.catalogue import build_controller
 from tlw.design.fastloop import run_closed_loop_compiled, supports
 from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
-from tlw.plant.integrate import METHODS, STATE_SCALE, _step_one
-from tlw.plant.layout import pack
+from tlw.plant.integrate import METHODS, STATE_SCALE, _step_into, _step_one
+from tlw.plant.layout import N_STATES, pack
 from tlw.plant.params import load_params
 
 SCENARIO = Scenario(duration_s=10.0, step_m=0.01, step_time_s=0.1, noise=True, seed=3)
-DEFAULT_CONTROLLERS = ("pi", "pid", "statefb", "lqr", "mpc")
+DEFAULT_CONTROLLERS = ("pi", "pid", "statefb", "lqr", "mpc", "deadbeat", "sequence",
+                       "gainsched", "fuzzy", "adaptive")
 
 
 @njit(cache=True)
-def _plant_only(y0, u, dt, p, rtol, a, b, e, expo, scale):
+def _plant_only_allocating(y0, u, dt, p, rtol, a, b, e, expo, scale):
     out = np.empty((2, y0.size))
     cmd = np.empty(2)
     y = y0.copy()
     for k in range(u.size - 1):
         _step_one(y, u[k], dt, p, rtol, a, b, e, expo, scale, out, cmd)
+        y[:] = out[1]
+    return y
+
+
+@njit(cache=True)
+def _plant_only(y0, u, dt, p, rtol, a, b, e, expo, scale):
+    out = np.empty((2, y0.size))
+    k_buf = np.empty((b.shape[0], N_STATES))
+    tmp = np.empty(N_STATES)
+    y = y0.copy()
+    for k in range(u.size - 1):
+        _step_into(y, u[k], dt, p, rtol, a, b, e, expo, scale, out, k_buf, tmp)
         y[:] = out[1]
     return y
 
@@ -86,6 +102,8 @@ def main() -> None:
             fns["compiled"] = lambda: run_closed_loop_compiled(ctl, params, SCENARIO)
             fns["plant_only"] = lambda: _plant_only(y0, u, ctl.sample_time_s, pv, 1e-7, a, b, e,
                                                     expo, STATE_SCALE)
+            fns["plant_only_allocating"] = lambda: _plant_only_allocating(
+                y0, u, ctl.sample_time_s, pv, 1e-7, a, b, e, expo, STATE_SCALE)
             rec.update(_cpu(fns, args.repeat))
             rec["speedup"] = rec["python"]["median_s"] / rec["compiled"]["median_s"]
             rec["max_command_diff_V"] = float(np.max(np.abs(cc.command_V - py.command_V)))

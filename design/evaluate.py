@@ -363,12 +363,15 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
             evidence[f"deadbeat {label}"] = {
                 "relative_spread": spread, "compared": keys,
                 "failed_runs": int((~frame["passed"].astype(bool)).sum())}
-        holds = None if any(v is None for v in verdicts) else all(verdicts)
+        # Judged at comparable speed when the slowed dead-beat is there: a dead-beat seven
+        # times faster than the PI is a different task, reported beside it.
+        holds = verdicts[-1]
         del pi_frame, pi_nom
         add("(d) dead-beat is less sensitive to parameter changes than PI", holds,
             "relative spread (max - min) / nominal over the 0.5x-2x mass sweep of every figure "
             "both sweeps have for every run (settling time only if all settled; IAE and "
-            "overshoot always), for the dead-beat at its own tuning and slowed to the PI's rise "
-            "time; holds if smaller in every compared figure in both",
+            "overshoot always); holds if the dead-beat's is smaller in every compared figure, "
+            "judged on the dead-beat slowed to the PI's rise time (comparable bandwidth) where "
+            "it was run, the dead-beat at its own tuning reported beside it",
             evidence)
     return out

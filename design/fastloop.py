@@ -5,22 +5,31 @@
 law is a fixed recursion on arrays, :func:`run_closed_loop_compiled` runs the same loop --
 the same measurement chain (noise streams, encoder and ADC quantisation), the same command
 clipping and DAC rounding, the same force step and the same plant step
-(:func:`tlw.plant.integrate._step_one`, the kernel behind ``make_stepper``) -- with the
-controller's law as a compiled kernel parameterised by arrays read from the controller object.
-The result equals the Python path's to rounding (the kernels evaluate the same expressions
-in the same order; only the summation order of dot products may differ, about 1e-16
-relative).
+(:func:`tlw.plant.integrate._step_into`, the allocation-free kernel behind ``make_stepper``)
+-- with the controller's law as a compiled kernel parameterised by arrays read from the
+controller object (:mod:`tlw.design.fastlaws`). The result equals the Python path's to
+rounding (the kernels evaluate the same expressions in the same order; only the summation
+order of dot products may differ, about 1e-16 relative).
 
-Supported (:func:`supports`): :class:`~tlw.design.pid.PID` (and ``PI``: filtered derivative,
-set-point weights, back-calculation or clamping anti-windup or none, dead-zone compensation,
-feed-forward, bumpless start); :class:`~tlw.design.statefb.StateFeedback` with the Kalman
-observer (``method`` "place" or "lqr", ``reference`` "model" or "direct", stroke or all three
-channels measured); :class:`~tlw.design.mpc.MPC` with ``solver="active-set"`` (its online
-path whole: observer, move profile, target, the unconstrained minimiser when it meets every
-row, otherwise the same compiled dual active-set solver on the same QP, and the fallbacks;
-``status_log_``, ``fallbacks_`` and ``estimate_`` are rebuilt after the run). The
-controller's state is read before and written back after the run, so the controller ends
-where ``controller.step`` would have left it.
+Supported (:func:`supports`, exact classes only: a user's subclass runs through Python):
+:class:`~tlw.design.pid.PID` (and ``PI``: filtered derivative, set-point weights,
+back-calculation or clamping anti-windup or none, dead-zone compensation, feed-forward,
+bumpless start); :class:`~tlw.design.statefb.StateFeedback` with the Kalman observer
+(``method`` "place" or "lqr", ``reference`` "model" or "direct", stroke or all three channels
+measured); :class:`~tlw.design.mpc.MPC` with ``solver="active-set"`` (its online path whole:
+observer, move profile, target, the unconstrained minimiser when it meets every row, otherwise
+the same compiled dual active-set solver on the same QP, and the fallbacks; ``status_log_``,
+``fallbacks_`` and ``estimate_`` are rebuilt after the run);
+:class:`~tlw.design.deadbeat.DampedDeadBeat` (stroke and pressures, or the stroke alone);
+:class:`~tlw.design.sequence.SequenceController` with a StateFeedback (Kalman) fine phase
+whose operating point is given or measured (``phase_``, ``phase_log_`` and the fine
+controller's state are rebuilt); :class:`~tlw.design.adaptive.GainScheduledController` without
+a ``schedule``; :class:`~tlw.design.fuzzy.FuzzyPD` (its run-time law is the bilinear
+interpolation of the precomputed surface). :class:`~tlw.design.adaptive.SelfTuningController`
+runs its law (RLS update, RST redesign) in Python at each of its update samples (every
+``decimation``-th) and its held command in the kernel in between: exactly the Python path's
+calls. The controller's state is read before and written back after the run, so the
+controller ends where ``controller.step`` would have left it.
 
 Runs with ``Scenario.until_settled`` return to Python at every check of the stopping rule
 (every 0.25 s), which is the runner's own :func:`tlw.design.closed_loop.stop_reason`.
@@ -34,15 +43,23 @@ import time
 import numpy as np
 from numba import njit
 
-from tlw.design.base import MEASURED, Controller, DesignError
+from tlw.design.adaptive import GainScheduledController, SelfTuningController
+from tlw.design.base import Controller, DesignError
+from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, first_index,
+                                    mid_stroke, noise_stream, stop_reason)
+from tlw.design.deadbeat import DampedDeadBeat
+from tlw.design.fastlaws import (_clip, _db_step, _dead_zone, _fz_step, _gs_step, _pid_step,
+                                 _seq_step, _sf_step, db_arrays, db_write_back, fz_arrays,
+                                 fz_write_back, gs_arrays, gs_write_back, pid_arrays,
+                                 pid_write_back, seq_arrays, seq_supported, seq_write_back,
+                                 sf_arrays, sf_operating_point, sf_write_back)
+from tlw.design.fuzzy import FuzzyPD
 from tlw.design.mpc import MPC
 from tlw.design.mpc_qp import STROKE_UNIT_M, solve_dual_active_set
 from tlw.design.pid import PID
-from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, first_index,
-                                    mid_stroke, noise_stream, stop_reason)
+from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
-from tlw.identify.kalman import PlantStateEstimator
-from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, _step_one
+from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, _step_into
 from tlw.plant.layout import N_STATES, P_F_EXT, pack
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
@@ -52,213 +69,17 @@ __all__ = ["supports", "run_closed_loop_compiled"]
 _KIND_PID = 0
 _KIND_STATEFB = 1
 _KIND_MPC = 2
+_KIND_DEADBEAT = 3
+_KIND_SEQUENCE = 4
+_KIND_GAINSCHED = 5
+_KIND_FUZZY = 6
+_KIND_DECIMATED = 7    # a law in Python every ``decimation`` samples, its held command between
 
 # Why the kernel returned to Python.
 _DONE = 0          # the last sample is measured and commanded
 _CHECK = 1         # a sample at which the stopping rule is checked
 _FAIL = 2          # the plant step failed (step size underflow or a non-finite state)
-
-_AW = {"back-calculation": 0, "clamping": 1, None: 2}
-
-
-# --------------------------------------------------------------------- Python's min/max
-@njit(cache=True, inline="always")
-def _clip(u, lo, hi):
-    """min(max(u, lo), hi) with Python's semantics (a NaN u passes through)."""
-    if lo > u:
-        u = lo
-    if hi < u:
-        u = hi
-    return u
-
-
-@njit(cache=True, inline="always")
-def _dead_zone(u, width, threshold):
-    """:class:`tlw.design.base.DeadZoneCompensation` (width 0: none)."""
-    if width <= 0.0:
-        return u
-    if abs(u) >= threshold:
-        return u + math.copysign(width, u)
-    return u * (1.0 + width / threshold)
-
-
-# ------------------------------------------------------------------------------ PID law
-# fp: kp, ki, b, c, ad, bd, feedforward, limit, h, tracking time (0: none), dz width,
-#     dz threshold, has dead zone (1/0).  ip: anti-windup code.
-# cs: integral, derivative, yd_old, yd_old set (1/0), pending command, pending set (1/0).
-@njit(cache=True)
-def _pid_step(fp, ip, cs, r, y):
-    kp, ki, b, c, ad, bd, ff, limit, h, tt = (fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6],
-                                             fp[7], fp[8], fp[9])
-    dz_w, dz_t, has_dz = fp[10], fp[11], fp[12]
-    e = r - y
-    yd = c * r - y
-    if cs[3] == 0.0:                      # first sample after a reset
-        cs[2] = yd
-        cs[3] = 1.0
-        cs[0] = kp * (1.0 - b) * r
-    p = kp * (b * r - y)
-    cs[1] = ad * cs[1] + bd * (yd - cs[2])
-    if cs[5] != 0.0:                      # bumpless start at a given command
-        w0 = cs[4]
-        if has_dz != 0.0 and dz_w > 0.0:
-            if abs(w0) >= dz_t + dz_w:
-                w0 = w0 - math.copysign(dz_w, w0)
-            else:
-                w0 = w0 / (1.0 + dz_w / dz_t)
-        cs[0] = w0 - (p + cs[1] + ff)
-        cs[5] = 0.0
-    v = p + cs[0] + cs[1] + ff
-    w = _dead_zone(v, dz_w, dz_t) if has_dz != 0.0 else v
-    u = _clip(w, -limit, limit)
-    if ki > 0.0:
-        aw = ip[0]
-        if aw == 0:
-            cs[0] += ki * h * e + h / tt * (u - w)
-        elif aw != 1 or not ((w > u and e > 0.0) or (w < u and e < 0.0)):
-            cs[0] += ki * h * e
-    cs[2] = yd
-    return u
-
-
-def _pid_arrays(ctl: PID):
-    dz = ctl.dead_zone
-    fp = np.array([ctl.kp, ctl.ki, ctl.setpoint_weight_b, ctl.setpoint_weight_c, ctl._ad, ctl._bd,
-                   ctl.feedforward, ctl.command_limit_V, ctl.sample_time_s,
-                   ctl.tracking_time_s or 0.0, 0.0 if dz is None else dz.width_V,
-                   1.0 if dz is None else dz.threshold_V, 0.0 if dz is None else 1.0])
-    ip = np.array([_AW[ctl.anti_windup]], dtype=np.int64)
-    cs = np.array([ctl._i, ctl._d, 0.0 if ctl._yd_old is None else ctl._yd_old,
-                   0.0 if ctl._yd_old is None else 1.0,
-                   0.0 if ctl._pending is None else ctl._pending,
-                   0.0 if ctl._pending is None else 1.0])
-    return fp, ip, cs
-
-
-def _pid_write_back(ctl: PID, cs: np.ndarray) -> None:
-    ctl._i, ctl._d = float(cs[0]), float(cs[1])
-    ctl._yd_old = float(cs[2]) if cs[3] else None
-    ctl._pending = float(cs[4]) if cs[5] else None
-
-
-# ------------------------------------------------------------------ state-feedback law
-# ip: n, ny, reference model (1/0), anti-windup (1/0), channels (ny).
-# fp: observer A (n n), B (n), C (ny n), M (n ny); model A (n n), B (n), C row (n); K (n),
-#     K_0 (n), N_x (n); then k_i, N_u, Ts, v_max, limit, dz width, dz threshold.
-# cs: operating point (3), prior (n), estimate (n), reference-model state (n), x_i, u applied.
-@njit(cache=True)
-def _sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
-    n, ny, model, aw = ip[0], ip[1], ip[2], ip[3]
-    o_ak = 0
-    o_bk = o_ak + n * n
-    o_ck = o_bk + n
-    o_m = o_ck + ny * n
-    o_a = o_m + n * ny
-    o_b = o_a + n * n
-    o_c = o_b + n
-    o_k = o_c + n
-    o_k0 = o_k + n
-    o_nx = o_k0 + n
-    o_s = o_nx + n
-    ki, nu, ts, v_max, limit, dz_w, dz_t = (fp[o_s], fp[o_s + 1], fp[o_s + 2], fp[o_s + 3],
-                                            fp[o_s + 4], fp[o_s + 5], fp[o_s + 6])
-    c_op, c_pr, c_x = 0, 3, 3 + n
-    c_xm = c_x + n
-    c_xi = c_xm + n
-    # Kalman correction on the measured deviations: x = prior + M (y - C prior).
-    # wk: measured deviations (3), innovations (ny), next reference-model state (n).
-    zd = wk[:3]
-    innov = wk[3:3 + ny]
-    xm_new = wk[3 + ny:3 + ny + n]
-    zd[0] = z0 - cs[c_op]
-    zd[1] = z1 - cs[c_op + 1]
-    zd[2] = z2 - cs[c_op + 2]
-    for j in range(ny):
-        acc = 0.0
-        for i in range(n):
-            acc += fp[o_ck + j * n + i] * cs[c_pr + i]
-        innov[j] = zd[ip[4 + j]] - acc
-    for i in range(n):
-        acc = 0.0
-        for j in range(ny):
-            acc += fp[o_m + i * ny + j] * innov[j]
-        cs[c_x + i] = cs[c_pr + i] + acc
-    r = ref - cs[c_op]
-    y = zd[0]
-    if model != 0:
-        acc = 0.0
-        for i in range(n):
-            acc += -fp[o_k0 + i] * (cs[c_xm + i] - fp[o_nx + i] * r)
-        um = _clip(acc + nu * r, -v_max, v_max)
-        acc = 0.0
-        for i in range(n):
-            acc += fp[o_k + i] * (cs[c_x + i] - cs[c_xm + i])
-        v = um - acc - ki * cs[c_xi]
-        acc = 0.0
-        for i in range(n):
-            acc += fp[o_c + i] * cs[c_xm + i]
-        error = acc - y
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += fp[o_a + i * n + j] * cs[c_xm + j]
-            xm_new[i] = acc + fp[o_b + i] * um
-        for i in range(n):
-            cs[c_xm + i] = xm_new[i]
-    else:
-        acc = 0.0
-        for i in range(n):
-            acc += -fp[o_k + i] * (cs[c_x + i] - fp[o_nx + i] * r)
-        v = acc + nu * r - ki * cs[c_xi]
-        error = r - y
-    v_eff = _clip(v, -v_max, v_max)
-    if not (aw != 0 and abs(v) > v_max):
-        cs[c_xi] += ts * error
-    # Kalman prediction with the command the linear model receives.
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += fp[o_ak + i * n + j] * cs[c_x + j]
-        cs[c_pr + i] = acc + fp[o_bk + i] * v_eff
-    u = _clip(_dead_zone(v_eff, dz_w, dz_t), -limit, limit)
-    cs[c_xi + 1] = u
-    return u
-
-
-def _sf_arrays(ctl: StateFeedback):
-    kal = ctl.kalman
-    n, ny = ctl.A.shape[0], kal.C.shape[0]
-    g = ctl.gains
-    parts = [kal.A.ravel(), kal.B[:, 0], kal.C.ravel(), kal.M.ravel(), ctl.A.ravel(), ctl.B[:, 0],
-             ctl.C[0], np.asarray(g.state_gain, float), np.asarray(ctl.reference_gain, float),
-             np.asarray(ctl.N_x, float),
-             [g.integral_gain, ctl.N_u, ctl.sample_time_s, ctl._v_max, ctl.command_limit_V,
-              ctl.dead_zone.width_V, ctl.dead_zone.threshold_V]]
-    fp = np.concatenate([np.asarray(p, float).ravel() for p in parts])
-    ip = np.array([n, ny, int(ctl.reference == "model"), int(ctl.anti_windup), *kal.channels],
-                  dtype=np.int64)
-    op = np.zeros(3) if ctl._op is None else np.asarray(ctl._op, float)
-    cs = np.concatenate([op, kal._prior, kal.x_, ctl._xm, [ctl._xi, ctl._u_applied]])
-    return fp, ip, cs
-
-
-def _sf_write_back(ctl: StateFeedback, cs: np.ndarray) -> None:
-    n = ctl.A.shape[0]
-    ctl._op = cs[:3].copy()
-    ctl.kalman._prior = cs[3:3 + n].copy()
-    ctl.kalman.x_ = cs[3 + n:3 + 2 * n].copy()
-    ctl.x_hat_ = ctl.kalman.x_
-    ctl._xm = cs[3 + 2 * n:3 + 3 * n].copy()
-    ctl._xi = float(cs[3 + 3 * n])
-    ctl._u_applied = float(cs[4 + 3 * n])
-
-
-def _sf_operating_point(ctl: StateFeedback, z: np.ndarray) -> np.ndarray:
-    """The operating point StateFeedback takes from its first measurement ``z``."""
-    op = z.copy()
-    if ctl.measured != MEASURED:
-        op[1:] = PlantStateEstimator(ctl.design_model.params).initial_state(z[0])[2:4]
-    return op
+_LAW = 3           # a sample whose command the controller computes in Python
 
 
 # ------------------------------------------------------------------------------ MPC law
@@ -489,12 +310,13 @@ def _mpc_write_back(ctl: MPC, cs: np.ndarray, vecs, codes: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------------- the loop
 @njit(cache=True)
-def _run(kind, fp, ip, cs, wk, mats, vecs, codes, k, resume, n, r, n_pos, n_p1, n_p2, q_pos,
-         q_p, u_max, sat_level, q_dac, k_dac, watch, k_min, k_step, check_every, k_force, pv,
+def _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_pos, n_p1,
+         n_p2, q_pos, q_p, u_max, sat_level, q_dac, k_dac, watch, k_min, k_step, check_every, k_force, pv,
          pv_after, dt, rtol, ta, tb, te, expo, scale, y, states, stroke, measured, command,
-         saturated, out, cmd):
+         saturated, out, kbuf, tmp):
     """Samples k, k+1, ... of the runner's loop; returns (k, reason) at the last sample, at a
-    sample where the stopping rule is due, or at a failed plant step. ``resume``: sample k
+    sample where the stopping rule is due, at a failed plant step, or (the decimated law) at
+    a sample whose command Python computes, measured, not commanded. ``resume``: sample k
     is already measured and commanded (continue with its plant step). ``y`` is the state at
     the current sample on entry and is advanced in place."""
     m = y.shape[0]
@@ -517,9 +339,30 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, k, resume, n, r, n_pos, n_p1, 
                 u = _pid_step(fp, ip, cs, r[k], m0)
             elif kind == _KIND_STATEFB:
                 u = _sf_step(fp, ip, cs, wk, r[k], m0, m1, m2)
-            else:
+            elif kind == _KIND_MPC:
                 u, code = _mpc_step(fp, ip, cs, mats, vecs, r[k], m0)
                 codes[k] = code
+            elif kind == _KIND_DEADBEAT:
+                u = _db_step(fp, ip, cs, wk, r[k], m0, m1, m2)
+            elif kind == _KIND_SEQUENCE:
+                u, code = _seq_step(fp, ip, cs, wk, r[k], m0, m1, m2)
+                codes[k] = code
+            elif kind == _KIND_GAINSCHED:
+                u = _gs_step(fp, cs, r[k], m0)
+            elif kind == _KIND_FUZZY:
+                u = _fz_step(fp, ip, cs, mats[0], r[k], m0)
+            else:
+                # cs: the controller's sample counter, held command, pending (1/0), command
+                if cs[2] != 0.0:                  # computed by controller.step in Python
+                    u = cs[3]
+                    cs[2] = 0.0
+                elif int(cs[0]) % ip[0] != 0:     # between updates: the held command
+                    u = cs[1]
+                    cs[0] += 1.0
+                else:
+                    return k, _LAW
+            # Controller.step's saturation (idempotent after the laws' own)
+            u = _clip(u, -cmd_limit, cmd_limit)
             u = _clip(u, -u_max, u_max)
             if q_dac != 0.0:
                 u = q_dac * _clip(np.rint(u / q_dac), -k_dac, k_dac)
@@ -531,7 +374,7 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, k, resume, n, r, n_pos, n_p1, 
                 return k, _CHECK
         resume = False
         p = pv_after if k >= k_force else pv
-        status = _step_one(y, command[k], dt, p, rtol, ta, tb, te, expo, scale, out, cmd)
+        status = _step_into(y, command[k], dt, p, rtol, ta, tb, te, expo, scale, out, kbuf, tmp)
         finite = True
         for c in range(m):
             y[c] = out[1, c]
@@ -561,6 +404,16 @@ def _kind(controller) -> int | None:
         return _KIND_STATEFB
     if type(controller) is MPC and controller.solver == "active-set":
         return _KIND_MPC
+    if type(controller) is DampedDeadBeat:
+        return _KIND_DEADBEAT
+    if type(controller) is SequenceController and seq_supported(controller):
+        return _KIND_SEQUENCE
+    if type(controller) is GainScheduledController and controller.schedule is None:
+        return _KIND_GAINSCHED
+    if type(controller) is FuzzyPD:
+        return _KIND_FUZZY
+    if type(controller) is SelfTuningController:
+        return _KIND_DECIMATED
     return None
 
 
@@ -607,8 +460,15 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
             what += f" with observer={controller.observer!r}"
         elif isinstance(controller, MPC):
             what += f" with solver={controller.solver!r}"
+        elif isinstance(controller, GainScheduledController):
+            what += " with a schedule"
+        elif isinstance(controller, SequenceController):
+            what += f" with a {type(controller.fine).__name__} fine phase"
         raise DesignError(f"controller: expected one with a compiled law (PID, PI, StateFeedback "
-                          f"with the Kalman observer, MPC with the active-set solver), got {what}")
+                          f"with the Kalman observer, MPC with the active-set solver, "
+                          f"DampedDeadBeat, SequenceController with a StateFeedback fine phase, "
+                          f"GainScheduledController without a schedule, FuzzyPD, "
+                          f"SelfTuningController), got {what}")
     if not isinstance(params, PlantParams):
         raise DesignError(f"params: expected a PlantParams, got {type(params).__name__}")
     if not isinstance(scenario, Scenario):
@@ -646,21 +506,37 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
     command = np.empty(n)
     saturated = np.zeros(n, dtype=bool)
     out = np.empty((2, N_STATES))
-    cmd = np.empty(2)
+    kbuf = np.empty((tb.shape[0], N_STATES))        # the plant step's stages
+    tmp = np.empty(N_STATES)
 
     if reset:
         controller.reset()
     mats, vecs = _NO_MATS, _NO_VECS
     codes = np.zeros(n, dtype=np.int64)
     wk = np.empty(1)
+    cmd_limit = float(controller.command_limit_V)
     if kind == _KIND_PID:
-        fp, ip, cs = _pid_arrays(controller)
+        fp, ip, cs = pid_arrays(controller)
     elif kind == _KIND_STATEFB:
         if controller._op is None:
-            controller._op = _sf_operating_point(
+            controller._op = sf_operating_point(
                 controller, _measure0(y, n_pos, n_p1, n_p2, q_pos, q_p))
-        fp, ip, cs = _sf_arrays(controller)
+        fp, ip, cs = sf_arrays(controller)
         wk = np.empty(3 + int(ip[1]) + int(ip[0]))    # the law's scratch
+    elif kind == _KIND_DEADBEAT:
+        fp, ip, cs, wk = db_arrays(controller)
+    elif kind == _KIND_SEQUENCE:
+        fp, ip, cs, wk = seq_arrays(controller)
+    elif kind == _KIND_GAINSCHED:
+        fp, cs = gs_arrays(controller)
+        ip = np.zeros(1, dtype=np.int64)
+    elif kind == _KIND_FUZZY:
+        fp, ip, cs, surface = fz_arrays(controller)
+        mats = (surface,) + _NO_MATS[1:]
+    elif kind == _KIND_DECIMATED:
+        fp = np.zeros(1)
+        ip = np.array([controller.decimation], dtype=np.int64)
+        cs = np.array([controller._k, controller._held, 0.0, 0.0], dtype=float)
     else:
         if controller._y_op is None:
             controller._y_op = float(_measure0(y, n_pos, n_p1, n_p2, q_pos, q_p)[0])
@@ -679,11 +555,19 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
     t_start = clock()
     k, resume = 0, False
     while True:
-        k, why = _run(kind, fp, ip, cs, wk, mats, vecs, codes, k, resume, n, r, n_pos, n_p1,
-                      n_p2, float(q_pos), float(q_p), u_max, float(sat_level), float(q_dac),
+        k, why = _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_pos,
+                      n_p1, n_p2, float(q_pos), float(q_p), u_max, float(sat_level), float(q_dac),
                       float(k_dac), watch, k_min, k_step, check_every, k_force, pv, pv_after,
                       float(dt), float(rtol), ta, tb, te, float(expo), STATE_SCALE, y, states,
-                      stroke, measured, command, saturated, out, cmd)
+                      stroke, measured, command, saturated, out, kbuf, tmp)
+        if why == _LAW:
+            # The law's update sample: controller.step as the runner calls it, then the
+            # kernel measures the sample again (the same values) and applies the command.
+            controller._k = int(cs[0])            # the held samples the kernel counted
+            u = controller.step(r[k], measured[k].copy())
+            cs[0], cs[1], cs[2], cs[3] = controller._k, controller._held, 1.0, u
+            resume = False
+            continue
         if why == _CHECK:
             stopped = stop_reason(stroke, k, r[-1], step, rule, s_range, n_hold)
             if stopped:
@@ -696,9 +580,19 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
         break
     elapsed = clock() - t_start
     if kind == _KIND_PID:
-        _pid_write_back(controller, cs)
+        pid_write_back(controller, cs)
     elif kind == _KIND_STATEFB:
-        _sf_write_back(controller, cs)
+        sf_write_back(controller, cs)
+    elif kind == _KIND_DEADBEAT:
+        db_write_back(controller, cs)
+    elif kind == _KIND_SEQUENCE:
+        seq_write_back(controller, cs, codes[:k + 1])
+    elif kind == _KIND_GAINSCHED:
+        gs_write_back(controller, cs)
+    elif kind == _KIND_FUZZY:
+        fz_write_back(controller, cs)
+    elif kind == _KIND_DECIMATED:
+        controller._k = int(cs[0])
     else:
         _mpc_write_back(controller, cs, vecs, codes[:k + 1])
     settings = {**scenario.settings(), "initial_stroke_m": s0, "plant": "nonlinear",

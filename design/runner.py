@@ -98,8 +98,9 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
     rtol : float
         Relative tolerance of the plant integrator.
     path : "auto", "python" or "compiled"
-        ``"compiled"``: the whole loop compiled (:mod:`tlw.design.fastloop`; PI/PID, state
-        feedback with its Kalman observer, the MPC's active-set path), the same run to 1e-9 V;
+        ``"compiled"``: the whole loop compiled (:mod:`tlw.design.fastloop`: every controller
+        of the catalogue; the self-tuner's redesign steps call back into Python), the same run
+        to 1e-9 V;
         ``"python"``: the controller's ``step`` called each sample (any controller);
         ``"auto"`` (default): compiled where it is supported, on the nonlinear plant, unless
         the environment sets ``TLW_CLOSED_LOOP=python`` (what the benchmarks use to measure

@@ -196,15 +196,69 @@ def _step_one(y, u, dt, p, rtol, a, b, e, expo, scale, out, cmd):
     return status
 
 
+@njit(cache=True)
+def _step_into(y, u, dt, p, rtol, a, b, e, expo, scale, out, k, tmp):
+    """:func:`_step_one` without allocating: ``k`` (stages, N_STATES) and ``tmp`` (N_STATES,)
+    are the caller's scratch, and ``out[1]`` is the working state. The same operations in the
+    same order as :func:`_integrate_one` on one sample interval without spanning (so the same
+    bits). Fills out[0] with y, out[1] with the state one interval later; returns the status."""
+    m = N_STATES
+    ns = b.shape[0]
+    for c in range(m):
+        out[0, c] = y[c]
+        out[1, c] = y[c]
+    yw = out[1]
+    h = dt
+    h_min = dt * 1e-9
+    t_end = 1 * dt
+    rhs(yw, u, p, k[0])
+    t = 0.0
+    while t < t_end:
+        last = t + h >= t_end - 1e-12 * dt
+        hs = t_end - t if last else h
+        for st in range(1, ns):
+            for c in range(m):
+                acc = yw[c]
+                for q in range(st):
+                    acc += hs * a[st, q] * k[q, c]
+                tmp[c] = acc
+            rhs(tmp, u, p, k[st])
+        err = 0.0
+        for c in range(m):
+            ec = 0.0
+            for q in range(ns):
+                ec += e[q] * k[q, c]
+            sc = rtol * (scale[c] + max(abs(yw[c]), abs(tmp[c])))
+            err += (hs * ec / sc) ** 2
+        err = np.sqrt(err / m)
+        if err <= 1.0:
+            t = t_end if last else t + hs
+            for c in range(m):
+                yw[c] = tmp[c]
+                k[0, c] = k[ns - 1, c]
+            factor = 5.0 if err == 0.0 else min(5.0, 0.9 * err ** -expo)
+            if not last or factor < 1.0 or hs * factor > h:
+                h = hs * factor
+        else:
+            h = hs * max(0.2, 0.9 * err ** -expo)
+            if h < h_min:
+                for c in range(m):
+                    yw[c] = np.nan
+                return STATUS_STEP_TOO_SMALL
+    return STATUS_OK
+
+
 def make_stepper(method="bs23"):
     """A function ``step(y, u, dt, p, rtol) -> (y_next, status)`` that advances the plant by one
-    sample interval with the command held: the closed-loop runner's plant step (about 10 us)."""
+    sample interval with the command held: the closed-loop runner's plant step (about 10 us;
+    :func:`_step_into`, which allocates nothing but the returned state)."""
     a, b, e, expo, _ = _method(method)
     out = np.empty((2, N_STATES))
-    cmd = np.empty(2)
+    k = np.empty((b.shape[0], N_STATES))
+    tmp = np.empty(N_STATES)
 
     def step(y, u, dt, p, rtol):
-        status = _step_one(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e, expo,
-                           STATE_SCALE, out, cmd)
+        status = _step_into(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e,
+                            expo, STATE_SCALE, out, k, tmp)
         return out[1].copy(), status
     return step

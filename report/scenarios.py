@@ -36,6 +36,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from tlw.design.catalogue import CONTROLLER_NAMES
+from tlw.design.evaluate import DEFAULT_SCENARIO
 from tlw.design.runner import Scenario
 from tlw.design.sweeps import load_mass_variants
 from tlw.identify.greybox_params import apply_to_params, resolve_free
@@ -91,7 +92,10 @@ class StudyDefinition:
     controllers : tuple of str
         Names of :data:`tlw.design.catalogue.CONTROLLER_NAMES`.
     scenario : Scenario
-        The nominal closed-loop task; every scenario runs it with its own noise seed.
+        The nominal closed-loop task; every scenario runs it with its own noise seed. Default
+        ``tlw design``'s: a 10 mm step from mid-stroke, run until the stroke has come to rest
+        (2 s to 40 s), so that a run is judged on where it ends, not where a fixed record
+        stops.
     ranges : mapping name -> (lo, hi)
         Box of the varied quantities, names of :data:`RANGE_KEYS` in their units.
     grid : mapping name -> int
@@ -105,8 +109,7 @@ class StudyDefinition:
     """
 
     controllers: tuple[str, ...] = ("pi", "lqr")
-    scenario: Scenario = field(default_factory=lambda: Scenario(
-        duration_s=6.0, step_m=0.01, step_time_s=0.2, noise=True, seed=0))
+    scenario: Scenario = field(default_factory=lambda: DEFAULT_SCENARIO)
     ranges: Mapping[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_RANGES))
     grid: Mapping[str, int] = field(default_factory=lambda: {"mass_factor": 3})
     n_montecarlo: int = 20

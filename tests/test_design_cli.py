@@ -95,3 +95,19 @@ def test_discrete_models_resample_through_their_continuous_equivalent():
     a, b, _, _ = _d2c(control.c2d(integrating, 0.01), 0.01)
     np.testing.assert_allclose(a, integrating.A, atol=1e-9)   # logm round trip of the exact ZOH
     np.testing.assert_allclose(b, integrating.B, atol=1e-9)
+
+
+def test_designs_on_worker_processes_give_the_same_results():
+    from tlw.design.plant_model import design_model_from_plant
+    from tlw.design_job import _evaluate_all
+    from tlw.plant.params import load_params
+    dm = design_model_from_plant(load_params())
+    names = ["lqr", "mpc"]
+    here = dict(_evaluate_all(names, dm, 1, None))
+    there = dict(_evaluate_all(names, dm, 2, None))
+    for name in names:
+        # Seeded and independent: the same runs, the same figures, bit for bit.
+        assert here[name].nominal_metrics == there[name].nominal_metrics
+        assert here[name].failures == there[name].failures
+        assert (here[name].plant_verification.to_dict()
+                == there[name].plant_verification.to_dict())
