@@ -4,7 +4,8 @@ Each draws the loop broken at the plant input, L = -K_y G, of every point of a
 :class:`~tlw.design.verification.PlantVerification`: the design model (black, thick) and the
 plant linearisations (one coloured, labelled trace each). Computing stays in
 :mod:`tlw.design.verification`; these only evaluate the stored loops' frequency responses
-(python-control) and draw them (object-oriented matplotlib, no pyplot).
+(:func:`tlw.design.verification.loop_response`: python-control's numbers, in one batched
+solve) and draw them (object-oriented matplotlib, no pyplot).
 
 - :func:`plot_loop_bode`: |L| [dB] and phase [deg] against frequency [rad/s], each point's
   gain margin (a vertical bar from |L| up to 0 dB at its phase crossover) and phase margin (a
@@ -22,14 +23,14 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
 from tlw.design.base import DesignError
-from tlw.design.verification import PlantVerification, PointVerification, frequency_grid
+from tlw.design.verification import (PlantVerification, PointVerification, frequency_grid,
+                                     loop_response)
 
 __all__ = ["plot_loop_bode", "plot_nyquist", "plot_sensitivities", "plot_loop_views"]
 
@@ -62,7 +63,7 @@ def _line(p: PointVerification) -> dict:
 
 def _response(p: PointVerification) -> tuple[np.ndarray, np.ndarray]:
     w = frequency_grid(p.loop)
-    return w, np.asarray(control.frequency_response(p.loop, w).complex).reshape(-1)
+    return w, loop_response(p.loop, w)
 
 
 def _responses(verification: PlantVerification):

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from tlw.design.base import DesignError
 
-__all__ = ["MAX_TRACES", "plot_closed_loop", "plot_step_overview"]
+__all__ = ["MAX_TRACES", "MAX_POINTS", "plot_closed_loop", "plot_step_overview"]
 
 #: At most this many runs share a panel; more are split over panels.
 MAX_TRACES = 5
@@ -33,6 +33,28 @@ def _check(results, labels):
     if len(labels) != len(results):
         raise DesignError(f"labels: expected {len(results)} labels, got {len(labels)}")
     return results, labels
+
+
+#: A drawn trace keeps at most about this many points: the minimum and maximum of each of
+#: half as many buckets, so that an oscillation's envelope survives (a 40 s run has 40,000
+#: samples, far more than a panel has pixels, and drawing them all costs seconds).
+MAX_POINTS = 4000
+
+
+def _thin(t, y):
+    """(t, y) with at most :data:`MAX_POINTS` points, the envelope of every bucket kept."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    n_buckets = MAX_POINTS // 2
+    if t.size <= MAX_POINTS:
+        return t, y
+    edges = np.linspace(0, t.size, n_buckets + 1).astype(int)
+    i_lo = np.array([a + int(np.argmin(y[a:b])) for a, b in zip(edges[:-1], edges[1:])])
+    i_hi = np.array([a + int(np.argmax(y[a:b])) for a, b in zip(edges[:-1], edges[1:])])
+    first = i_lo <= i_hi
+    idx = np.empty(2 * n_buckets, dtype=int)
+    idx[0::2] = np.where(first, i_lo, i_hi)
+    idx[1::2] = np.where(first, i_hi, i_lo)
+    return t[idx], y[idx]
 
 
 def _origin(res) -> float:
@@ -64,14 +86,15 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
         s0 = _origin(res)
         ref = 1e3 * (np.asarray(res.reference_m) - s0)
         if not any(r.shape == ref.shape and np.allclose(r, ref) for r in drawn_refs):
-            ax_s.plot(res.time_s, ref, color="k", lw=0.9, ls="--",
+            ax_s.plot(*_thin(res.time_s, ref), color="k", lw=0.9, ls="--",
                       label="reference" if not drawn_refs else None)
             drawn_refs.append(ref)
-        ax_s.plot(res.time_s, 1e3 * (res.stroke_m - s0), color=color, lw=1.1, label=lab or "stroke")
-        ax_u.step(res.time_s, res.command_V, where="post", color=color, lw=0.8, label=lab or None)
+        ax_s.plot(*_thin(res.time_s, 1e3 * (res.stroke_m - s0)), color=color, lw=1.1,
+                  label=lab or "stroke")
+        ax_u.plot(*_thin(res.time_s, res.command_V), color=color, lw=0.8, label=lab or None)
         p = np.asarray(res.pressures_Pa) / 1e6
-        ax_p1.plot(res.time_s, p[:, 0], color=color, lw=0.8, label=lab or None)
-        ax_p2.plot(res.time_s, p[:, 1], color=color, lw=0.8, label=lab or None)
+        ax_p1.plot(*_thin(res.time_s, p[:, 0]), color=color, lw=0.8, label=lab or None)
+        ax_p2.plot(*_thin(res.time_s, p[:, 1]), color=color, lw=0.8, label=lab or None)
     limit = results[0].settings.get("command_limit_V")
     if limit:
         for sign in (1, -1):
@@ -124,7 +147,8 @@ def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
             res = results[name]
             k = np.asarray(res.time_s) <= t_max_s
             label = name if not verdicts else f"{name}: {verdicts.get(name, '')}"
-            ax.plot(np.asarray(res.time_s)[k], 1e3 * (np.asarray(res.stroke_m)[k] - _origin(res)),
+            ax.plot(*_thin(np.asarray(res.time_s)[k],
+                           1e3 * (np.asarray(res.stroke_m)[k] - _origin(res))),
                     color=f"C{i}", lw=1.0, label=label)
         ax.set_xlim(0.0, t_max_s)
         ax.set_xlabel("time t [s]")

@@ -48,6 +48,7 @@ opening (:func:`tlw.plant.operating.steady_state` at a frozen stroke).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field, fields
 from typing import Any, Sequence
 
@@ -64,7 +65,7 @@ from tlw.plant.params import PlantParams
 
 __all__ = ["MarginTargets", "OperatingPointSpec", "DiskMargin", "PointVerification",
            "PlantVerification", "default_operating_points", "disk_margin", "frequency_grid",
-           "verify_on_plant"]
+           "loop_response", "verify_on_plant"]
 
 _OUTPUTS = ("stroke_m", "pressure_1_Pa", "pressure_2_Pa")
 
@@ -173,6 +174,44 @@ class DiskMargin:
                 "frequency_rad_s": self.frequency_rad_s}
 
 
+class _BatchedStateSpace(control.StateSpace):
+    """A StateSpace whose frequency response on many points is ONE batched LAPACK call.
+
+    python-control without slycot evaluates ``C (x I - A)^-1 B + D`` with one
+    ``numpy.linalg.solve`` per point in a Python loop (~0.1 ms each on a loaded machine, and
+    thousands per loop); here the stack of ``x I - A`` goes to ``numpy.linalg.solve`` at once.
+    numpy runs the same LAPACK gesv on each matrix of a stack as on a single one, so the
+    response is the same number for number (points on a pole included: those fall back to
+    python-control's own loop). A Schur or eigenvector form would be cheaper per point but
+    is not: the plant's unbalanced SI states (1e-3 m to 1e7 Pa) and the integrators' poles at
+    z = 1 make its response differ from the dense solve by up to 1e-3 at the ends of the
+    grid, enough to move root brackets. Everything else (poles, zeros, arithmetic, which
+    return plain StateSpace objects) is python-control's.
+    """
+
+    def horner(self, x, warn_infinite=True):
+        x_arr = np.atleast_1d(x).astype(complex, copy=False)
+        n = self.nstates
+        if n <= 1 or x_arr.ndim != 1:
+            return super().horner(x, warn_infinite=warn_infinite)
+        # x I - A, built as -A with x added on the diagonal: the same values as
+        # python-control's x * eye(n) - A, in one copy instead of two array products.
+        m = np.empty((x_arr.size, n, n), dtype=complex)
+        m[:] = -np.asarray(self.A, float)
+        m.reshape(x_arr.size, n * n)[:, ::n + 1] += x_arr[:, None]
+        try:
+            xr = np.linalg.solve(m, self.B)
+        except np.linalg.LinAlgError:
+            # A point on a pole: python-control's own loop decides inf or nan per point.
+            return super().horner(x, warn_infinite=warn_infinite)
+        return (self.C @ xr + self.D).transpose(1, 2, 0)
+
+
+def _batched(sys: control.LTI) -> _BatchedStateSpace:
+    """``sys`` as a :class:`_BatchedStateSpace` (the same matrices and sample time)."""
+    return sys if isinstance(sys, _BatchedStateSpace) else _BatchedStateSpace(control.ss(sys))
+
+
 def frequency_grid(sys: control.LTI, n_per_decade: int = 150) -> np.ndarray:
     """Log-spaced frequencies [rad/s] from two decades below the slowest to two above the
     fastest non-zero pole or zero (the equivalent s-plane roots of a discrete system), at most
@@ -234,11 +273,15 @@ def disk_margin(loop: control.LTI, omega: np.ndarray | None = None) -> DiskMargi
     w = frequency_grid(loop) if omega is None else np.asarray(omega, float).reshape(-1)
     if w.size < 3 or np.any(w < 0) or np.any(np.diff(w) <= 0):
         raise DesignError("omega: expected >= 3 increasing non-negative frequencies [rad/s]")
-    loop = control.ss(loop)
+    # control.disk_margins(loop, w, skew=0) for a SISO loop without slycot is 1 / |S - 1/2|
+    # from the response of the realisation S - 1/2 = I.feedback(L) - I/2 built here the same
+    # way; it evaluates the response one dense solve per frequency, this one batched.
+    eye = control.ss([], [], [], np.eye(1))
+    balanced = _batched(eye.feedback(control.ss(loop)) + 0.5 * (0.0 - 1) * eye)
 
     def inv_alpha(ws):
-        dm, _, _ = control.disk_margins(loop, np.asarray(ws, float), skew=0.0, returnall=True)
-        return 1.0 / np.asarray(dm, float)
+        mag = np.abs(_response(balanced, ws))
+        return 1.0 / (1.0 / mag)     # alpha = 1 / |S - 1/2| and back, as disk_margins rounds
 
     vals = inv_alpha(w)
     i = int(np.argmax(vals))
@@ -276,8 +319,9 @@ class PointVerification:
     peak_sensitivity, peak_sensitivity_frequency_rad_s : max |S| and where [rad/s]
     peak_complementary, peak_complementary_frequency_rad_s : max |T| and where [rad/s]
     passed, failures : the targets met; one line per target missed
-    loop : L (discrete StateSpace at the law's sample time; a reduced realisation for a
-        large law, :func:`_analysis_loop`), for the plots; not in to_dict
+    loop : L (discrete StateSpace at the law's sample time, with K_y's part the measurements
+        reach, :func:`_open_loop`; its response batched, :class:`_BatchedStateSpace`), for
+        the plots; not in to_dict
     """
 
     label: str
@@ -379,13 +423,31 @@ def _law(controller: Controller) -> control.StateSpace:
 
 
 def _response(sys: control.LTI, w) -> np.ndarray:
-    """The complex frequency response of a SISO system at ``w`` [rad/s], shape (len(w),)."""
-    return np.asarray(control.frequency_response(sys, np.asarray(w, float)).complex).reshape(-1)
+    """The complex frequency response of a SISO system at the increasing frequencies ``w``
+    [rad/s], shape (len(w),): ``control.frequency_response`` (exp(j w T) for a discrete
+    system), with the batched evaluation of :class:`_BatchedStateSpace`."""
+    sys = _batched(sys)
+    w = np.asarray(w, float).reshape(-1)
+    x = np.exp(1j * w * sys.dt) if sys.isdtime(strict=True) else 1j * w
+    return np.asarray(sys(x, squeeze=False)).reshape(-1)
+
+
+def loop_response(loop: control.LTI, w) -> np.ndarray:
+    """The complex response of the SISO loop ``loop`` at the increasing frequencies ``w``
+    [rad/s] (L(exp(j w T)) for a discrete loop), shape (len(w),); the same numbers as
+    ``control.frequency_response(loop, w).complex``, from one batched solve."""
+    if not isinstance(loop, control.LTI) or not loop.issiso():
+        raise DesignError(f"loop: expected a SISO python-control system, got {type(loop).__name__}")
+    w = np.asarray(w, float).reshape(-1)
+    if np.any(np.diff(w) < 0):
+        raise DesignError("w: expected increasing frequencies [rad/s]")
+    return _response(loop, w)
 
 
 def _peaks(loop: control.LTI, w: np.ndarray) -> tuple[float, float, float, float]:
     """max |S|, its frequency, max |T|, its frequency, with S = 1/(1+L), T = L/(1+L) from
     L's response on ``w`` [rad/s], each peak refined between its grid neighbours."""
+    loop = _batched(loop)
     lw = _response(loop, w)
     out = []
     for part in (lambda l: 1.0 / (1.0 + l), lambda l: l / (1.0 + l)):
@@ -480,26 +542,56 @@ def _analysis_loop(loop: control.StateSpace) -> control.StateSpace:
     reduced = control.ss(w.T @ a @ w, w.T @ b, c @ w, d, loop.dt)
     ts = float(loop.dt)
     z = np.exp(1j * np.logspace(-2.0, math.log10(0.999 * math.pi / ts), 12) * ts)
-    full, red = np.asarray(loop(z)).reshape(-1), np.asarray(reduced(z)).reshape(-1)
+    full = np.asarray(_batched(loop)(z)).reshape(-1)
+    red = np.asarray(_batched(reduced)(z)).reshape(-1)
     big_l = np.abs(full) > 1e-3
     if np.all(np.abs(red - full)[big_l] <= 1e-6 * np.abs(full)[big_l]):
         return reduced
     return loop
 
 
+def _open_loop(plant_d: control.StateSpace, k_y: control.StateSpace,
+               k_y_reachable: control.StateSpace) -> control.StateSpace:
+    """L = -K_y G for the analysis (:func:`_analysis_loop`), with K_y's part its measurement
+    inputs reach (computed once per law): the same transfer function without the states
+    of a reference model or filter that only the reference drives, which every frequency
+    response would otherwise carry (a dense solve of their order at each of ~6000
+    frequencies per point; a dead-beat's reference staircase has ~140 states, which
+    :func:`_analysis_loop` removed again at every point with two Krylov bases)."""
+    return _analysis_loop(-control.series(plant_d, k_y_reachable))
+
+
+class _Feedback:
+    """The law's measurement part K_y for the first n outputs of _OUTPUTS and its reachable
+    part, each computed once per law (they do not depend on the operating point)."""
+
+    def __init__(self, law: control.StateSpace):
+        self.law = law
+        self._parts: dict[int, tuple[control.StateSpace, control.StateSpace]] = {}
+
+    def parts(self, n_outputs: int) -> tuple[control.StateSpace, control.StateSpace]:
+        if n_outputs not in self._parts:
+            k_y = self.law[:, 1:1 + n_outputs]
+            self._parts[n_outputs] = k_y, _reachable(k_y)
+        return self._parts[n_outputs]
+
+
 def _verify_point(law, plant_d: control.StateSpace, label: str, kind: str, stroke: float,
                   command: float, factor: float, rate: float,
                   targets: MarginTargets) -> PointVerification:
-    """Close u = K_y y (+ K_r r) around the discrete plant G (outputs a prefix of _OUTPUTS)."""
-    k_y = law[:, 1:1 + plant_d.noutputs]
+    """Close u = K_y y (+ K_r r) around the discrete plant G (outputs a prefix of _OUTPUTS);
+    ``law`` the law's StateSpace or its :class:`_Feedback`."""
+    feedback = law if isinstance(law, _Feedback) else _Feedback(law)
+    k_y, k_y_reachable = feedback.parts(plant_d.noutputs)
     cl = control.feedback(plant_d, k_y, sign=1)           # all plant and controller states
     radius = float(np.max(np.abs(cl.poles()))) if cl.nstates else 0.0
-    cl_fb = control.feedback(plant_d, _reachable(k_y), sign=1)
+    cl_fb = control.feedback(plant_d, k_y_reachable, sign=1)
     fb_radius = float(np.max(np.abs(cl_fb.poles()))) if cl_fb.nstates else 0.0
     stable = radius < 1.0
     # Negative-feedback convention: the loop broken at the plant input is L = -K_y G.
-    loop = _analysis_loop(-control.series(plant_d, k_y))
-    stable = radius < 1.0
+    # Batched response (one LAPACK call per frequency grid): loop_margins, the disk margin
+    # and the peaks evaluate this loop some 10^4 times per point.
+    loop = _batched(_open_loop(plant_d, k_y, k_y_reachable))
     m = loop_margins(loop)
     w = frequency_grid(loop)
     disk = disk_margin(loop, w)
@@ -515,14 +607,65 @@ def _verify_point(law, plant_d: control.StateSpace, label: str, kind: str, strok
         ms, w_ms, mt, w_mt, not failures, failures, loop)
 
 
+#: The plant's linearisations do not depend on the controller: the last few are kept, keyed
+#: by the parameter set's values (PlantParams is a frozen dataclass: equal values, equal key),
+#: the operating point, the dead-zone slope and (discretised) the sample time, so that
+#: verifying several controllers in one process linearises each point once. Bounded, least
+#: recently used out: the default points of four parameter sets (16 entries each).
+_LINEAR_CACHE: OrderedDict = OrderedDict()
+_LINEAR_CACHE_SIZE = 64
+
+
+def _frozen(sys: control.StateSpace) -> tuple[np.ndarray, ...]:
+    """Read-only copies of A, B, C, D."""
+    mats = tuple(np.array(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
+    for m in mats:
+        m.flags.writeable = False
+    return mats
+
+
+def _cached(key, make):
+    """The cache's entry for ``key`` (``make()`` if absent), now the most recently used."""
+    hit = _LINEAR_CACHE.pop(key, None)
+    if hit is None:
+        hit = make()
+    _LINEAR_CACHE[key] = hit
+    while len(_LINEAR_CACHE) > _LINEAR_CACHE_SIZE:
+        _LINEAR_CACHE.popitem(last=False)
+    return hit
+
+
+def _linearised(p: PlantParams, stroke_m: float, command_V: float, dead_zone: str,
+                sample_time_s: float | None = None):
+    """(plant StateSpace with outputs :data:`_OUTPUTS`, stroke rate [m/s]) of
+    :func:`tlw.plant.linearise.linearise`, continuous, or discretised with a zero-order hold
+    at ``sample_time_s`` [s], from the bounded cache; a new StateSpace on every call
+    (python-control's matrices are writable) from read-only cached matrices."""
+    key = (p, float(stroke_m), float(command_V), dead_zone)
+
+    def make():
+        lin = linearise(p, stroke_m, command_V, outputs=_OUTPUTS, dead_zone=dead_zone)
+        return _frozen(lin.ss), float(lin.operating_point.stroke_rate_m_per_s)
+
+    if sample_time_s is None:
+        (a, b, c, d), rate = _cached(key, make)
+        return control.ss(a.copy(), b.copy(), c.copy(), d.copy()), rate
+
+    def make_d():
+        g_c, rate = _linearised(p, stroke_m, command_V, dead_zone)
+        return _frozen(control.c2d(g_c, sample_time_s, "zoh")), rate
+
+    (a, b, c, d), rate = _cached(key + (float(sample_time_s),), make_d)
+    return control.ss(a.copy(), b.copy(), c.copy(), d.copy(), sample_time_s), rate
+
+
 def _plant_model(params: PlantParams, spec: OperatingPointSpec, dead_zone: str,
-                 variants: dict[float, PlantParams]):
+                 variants: dict[float, PlantParams], sample_time_s: float | None = None):
     p = variants[spec.mass_factor] if spec.mass_factor != 1.0 else params
     if abs(spec.command_V) <= params.valve.dead_zone_V:
         # Holding: without the Coulomb friction, as the design model (module docstring).
         p = p.replace("cylinder", coulomb_friction_N=0.0)
-    lin = linearise(p, spec.stroke_m, spec.command_V, outputs=_OUTPUTS, dead_zone=dead_zone)
-    return lin.ss, lin.operating_point.stroke_rate_m_per_s
+    return _linearised(p, spec.stroke_m, spec.command_V, dead_zone, sample_time_s)
 
 
 def verify_on_plant(controller: Controller, params: PlantParams, *,
@@ -568,10 +711,11 @@ def verify_on_plant(controller: Controller, params: PlantParams, *,
     if dm is not None and not isinstance(dm, DesignModel):
         raise DesignError(f"design_model: expected a DesignModel, got {type(dm).__name__}")
     points, notes = [], []
+    law_parts = _Feedback(law)
     if dm is not None:
         if dm.sys_d.noutputs != 1:
             raise DesignError(f"design_model: expected one output (stroke), got {dm.sys_d.noutputs}")
-        point = _design_point(law, dm, ts, targets)
+        point = _design_point(law_parts, dm, ts, targets)
         if point is None:
             notes.append("design model not checked: the law feeds back the pressures, which the "
                          "design model (not the plant's linearisation) does not output")
@@ -580,9 +724,8 @@ def verify_on_plant(controller: Controller, params: PlantParams, *,
     factors = sorted({s.mass_factor for s in specs if s.mass_factor != 1.0})
     variants = dict(load_mass_variants(params, factors)) if factors else {}
     for spec in specs:
-        g_c, rate = _plant_model(params, spec, dead_zone, variants)
-        g_d = control.c2d(g_c, ts, "zoh")
-        points.append(_verify_point(law, g_d, spec.label, "plant", spec.stroke_m, spec.command_V,
+        g_d, rate = _plant_model(params, spec, dead_zone, variants, ts)
+        points.append(_verify_point(law_parts, g_d, spec.label, "plant", spec.stroke_m, spec.command_V,
                                     spec.mass_factor, rate, targets))
     failures = tuple(f for p in points if p.kind == "plant" for f in p.failures)
     if name is None:
@@ -598,21 +741,23 @@ def _design_point(law, dm: DesignModel, ts: float,
     model from (checked to have the model's dynamics), with the pressures; None if the model
     is not that linearisation (an identified model has no pressures)."""
     label = f"design model ({dm.source})"
-    uses_pressures = bool(np.any(np.asarray(law.D)[0, 2:] != 0)
-                          or np.any(np.asarray(law.B)[:, 2:] != 0))
+    parts = law if isinstance(law, _Feedback) else _Feedback(law)
+    uses_pressures = bool(np.any(np.asarray(parts.law.D)[0, 2:] != 0)
+                          or np.any(np.asarray(parts.law.B)[:, 2:] != 0))
     if not uses_pressures:
         same_ts = math.isclose(dm.sample_time_s, ts, rel_tol=1e-9)
         sys_d = dm.sys_d if same_ts else dm.with_sample_time(ts).sys_d
-        return _verify_point(law, sys_d, label, "design_model", dm.operating_stroke_m, math.nan,
+        return _verify_point(parts, sys_d, label, "design_model", dm.operating_stroke_m, math.nan,
                              math.nan, math.nan, targets)
     if dm.sys_c is None:
         return None
-    lin = linearise(dm.params.replace("cylinder", coulomb_friction_N=0.0), dm.operating_stroke_m,
-                    0.0, outputs=_OUTPUTS, dead_zone="compensated")
-    same = np.asarray(lin.ss.A).shape == np.asarray(dm.sys_c.A).shape and np.allclose(
-        lin.ss.A, dm.sys_c.A, rtol=1e-9, atol=0) and np.allclose(lin.ss.B, dm.sys_c.B, rtol=1e-9, atol=0)
+    g_c, rate = _linearised(dm.params.replace("cylinder", coulomb_friction_N=0.0),
+                            dm.operating_stroke_m, 0.0, "compensated")
+    same = np.asarray(g_c.A).shape == np.asarray(dm.sys_c.A).shape and np.allclose(
+        g_c.A, dm.sys_c.A, rtol=1e-9, atol=0) and np.allclose(g_c.B, dm.sys_c.B, rtol=1e-9, atol=0)
     if not same:
         return None
-    return _verify_point(law, control.c2d(lin.ss, ts, "zoh"), label, "design_model",
-                         dm.operating_stroke_m, 0.0, 1.0, lin.operating_point.stroke_rate_m_per_s,
-                         targets)
+    g_d, _ = _linearised(dm.params.replace("cylinder", coulomb_friction_N=0.0),
+                         dm.operating_stroke_m, 0.0, "compensated", ts)
+    return _verify_point(parts, g_d, label, "design_model", dm.operating_stroke_m, 0.0, 1.0,
+                         rate, targets)

@@ -103,8 +103,8 @@ def test_designs_on_worker_processes_give_the_same_results():
     from tlw.plant.params import load_params
     dm = design_model_from_plant(load_params())
     names = ["lqr", "mpc"]
-    here = dict(_evaluate_all(names, dm, 1, None))
-    there = dict(_evaluate_all(names, dm, 2, None))
+    here = {n: ev for n, (ev, _) in _evaluate_all(names, dm, 1, None)}
+    there = {n: ev for n, (ev, _) in _evaluate_all(names, dm, 2, None)}
     for name in names:
         # Seeded and independent: the same runs, the same figures, bit for bit.
         assert here[name].nominal_metrics == there[name].nominal_metrics

@@ -8,6 +8,7 @@ forms for k/(s(s+1)) and k/(z-1) are derived in the tests' docstrings.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import control
 import numpy as np
@@ -23,6 +24,7 @@ from tlw.design.mpc import MPC
 from tlw.design.pid import PID
 from tlw.design.pid_tuning import tune_pid
 from tlw.design.plant_model import DesignModel, design_model_from_plant
+from tlw.design import verification
 from tlw.design.statefb import StateFeedback
 from tlw.design.verification import (MarginTargets, OperatingPointSpec, PlantVerification,
                                      default_operating_points, disk_margin, verify_on_plant)
@@ -283,3 +285,103 @@ def test_plots_render_with_named_axes(pi_verification):
     for plot in (plot_loop_bode, plot_nyquist, plot_sensitivities):
         assert isinstance(plot(v), Figure)
     fig.canvas.draw()     # renders (Agg) without error
+
+
+# ------------------------------------------------------------------ batched evaluation
+
+
+def _reference_disk_margin(loop, omega):
+    """The disk margin from python-control's own control.disk_margins (one dense solve per
+    frequency), refined as verification.disk_margin refines it."""
+    loop = control.ss(loop)
+
+    def inv_alpha(ws):
+        dm, _, _ = control.disk_margins(loop, np.asarray(ws, float), skew=0.0, returnall=True)
+        return 1.0 / np.asarray(dm, float)
+
+    w = np.asarray(omega, float)
+    w_pk, peak = verification._refine(inv_alpha, w, int(np.argmax(inv_alpha(w))))
+    return 1.0 / peak, w_pk
+
+
+def _figures(v):
+    return [(p.label, p.spectral_radius, p.feedback_spectral_radius, p.gain_margin_dB,
+             p.gain_margin_frequency_rad_s, p.phase_margin_deg, p.crossover_frequency_rad_s,
+             p.delay_margin_s, p.disk.alpha, p.disk.frequency_rad_s, p.peak_sensitivity,
+             p.peak_sensitivity_frequency_rad_s, p.peak_complementary,
+             p.peak_complementary_frequency_rad_s) for p in v.points]
+
+
+def test_batched_response_is_python_controls(pi_verification):
+    """The batched solve gives python-control's per-frequency response, a pole included."""
+    _, v = pi_verification
+    loop = v.plant_points[0].loop
+    plain = control.StateSpace(loop)
+    w = verification.frequency_grid(loop)
+    fast = verification.loop_response(loop, w)
+    slow = np.asarray(control.frequency_response(plain, w).complex).reshape(-1)
+    # 1e-14: the same LAPACK gesv per frequency; only C x may be summed in another order.
+    np.testing.assert_allclose(fast, slow, rtol=1e-14, atol=0)
+    # z = 1 is a pole (the PI's and the cylinder's integrators): inf, as python-control says.
+    with np.errstate(all="ignore"):
+        at_pole = loop(np.array([1.0, 1.0]), warn_infinite=False)
+    assert np.all(np.isinf(at_pole))
+
+
+@pytest.mark.parametrize("name", ["pi", "statefb", "deadbeat"])
+def test_figures_match_python_controls_path(params, dm, name, monkeypatch):
+    """verify_on_plant against the path it replaces: python-control's response (a dense solve
+    per frequency), control.disk_margins, and the loop with the whole law (the state
+    feedback's reference model, the dead-beat's ~140-state staircase included, the latter
+    reduced at each point) rather than the part of the law its measurements reach."""
+    pts = (OperatingPointSpec("hold 2 m", 2.0), OperatingPointSpec("extend 2 m", 2.0, 0.5))
+    controller = build_controller(name, dm)
+    fast = verify_on_plant(controller, params, operating_points=pts, design_model=dm)
+    with monkeypatch.context() as mp:
+        mp.setattr(verification, "_batched", lambda sys: control.StateSpace(control.ss(sys)))
+        mp.setattr(verification, "_open_loop", lambda g, k_y, _: verification._analysis_loop(
+            -control.series(g, k_y)))
+        mp.setattr(verification, "_LINEAR_CACHE", OrderedDict())
+        slow = verify_on_plant(controller, params, operating_points=pts, design_model=dm)
+    assert all(not isinstance(p.loop, verification._BatchedStateSpace) for p in slow.points)
+    for p in slow.points:
+        alpha, w_pk = _reference_disk_margin(p.loop, verification.frequency_grid(p.loop))
+        assert (p.disk.alpha, p.disk.frequency_rad_s) == pytest.approx((alpha, w_pk), rel=1e-12)
+    # 1e-9: the same arithmetic for the PI; for the others two realisations of one loop,
+    # which differ in rounding only (<= 5e-13 measured on all seven plant points).
+    for a, b in zip(_figures(fast), _figures(slow)):
+        assert a[0] == b[0]
+        assert a[1:] == pytest.approx(b[1:], rel=1e-9), a[0]
+    assert fast.failures == slow.failures
+
+
+def test_linearisations_are_shared_between_controllers(params, dm, monkeypatch):
+    """Two controllers verified in one process linearise each plant point once; the cache is
+    bounded and hands out fresh systems."""
+    calls = []
+    real = verification.linearise
+
+    def counting(*args, **kwargs):
+        calls.append(args[1:3])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(verification, "linearise", counting)
+    monkeypatch.setattr(verification, "_LINEAR_CACHE", OrderedDict())
+    pts = (OperatingPointSpec("hold 2 m", 2.0), OperatingPointSpec("extend 2 m", 2.0, 0.5))
+    first = verify_on_plant(build_controller("pi", dm), params, operating_points=pts)
+    verify_on_plant(build_controller("pid", dm), params, operating_points=pts)
+    assert sorted(calls) == [(2.0, 0.0), (2.0, 0.5)]
+    g1, _ = verification._plant_model(params, pts[0], "compensated", {})
+    a00 = float(g1.A[0, 0])
+    g1.A[0, 0] = 1e9                                   # a caller's change stays its own
+    g2, _ = verification._plant_model(params, pts[0], "compensated", {})
+    assert g2.A[0, 0] == a00 and len(calls) == 2
+    # A payload changes the key: linearised anew.
+    verify_on_plant(build_controller("pi", dm), params.with_load(payload_kg=5.0),
+                    operating_points=pts[:1])
+    assert len(calls) == 3
+    for k in range(verification._LINEAR_CACHE_SIZE + 5):
+        verification._linearised(params, 1.5 + 0.01 * k, 0.0, "compensated")
+    assert len(verification._LINEAR_CACHE) == verification._LINEAR_CACHE_SIZE
+    assert first.passed == verify_on_plant(build_controller("pi", dm), params,
+                                           operating_points=pts).passed

@@ -132,9 +132,23 @@ def _picklable_systems() -> None:
         copyreg.pickle(cls, lambda s: (_transfer_function, (s.num, s.den, s.dt)))
 
 
+def controller_figures(name: str, ev) -> dict[str, bytes]:
+    """A design's own figures as PNG (drawn where it was evaluated, in parallel): the nominal
+    run beside the mass with the largest IAE, and the loop views of the plant verification."""
+    out = {}
+    if ev.plant_verification is not None:
+        out[f"{name}_loop_views.png"] = figure_png(plot_loop_views(ev.plant_verification))
+    worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae)
+    out[f"{name}_nominal.png"] = figure_png(plot_closed_loop(
+        [ev.nominal, worst[1]], ["nominal", f"mass x{worst[0]:g} (largest IAE)"],
+        title=f"{name}: {ev.nominal_verdict.summary()}"))
+    return out
+
+
 def _evaluate_one(name: str, dm):
     try:
-        outcome = evaluate_controller(name, dm)
+        ev = evaluate_controller(name, dm)
+        outcome = (ev, controller_figures(name, ev))
     except DesignError as exc:
         outcome = exc
     _picklable_systems()
@@ -172,6 +186,7 @@ def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bo
         progress(f"designing and verifying {', '.join(names)} on {n} processes ...")
     ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods()
                                       else "spawn")
+    _picklable_systems()                       # the design model goes to the workers
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
         futures = [pool.submit(fn, name, dm) for fn, name in tasks]
         for fut in as_completed(futures):
@@ -179,7 +194,7 @@ def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bo
             if progress:
                 state = ("failed: " + str(outcome) if isinstance(outcome, DesignError)
                          else "done" if name == WARM_ADAPTIVE
-                         else "passed" if outcome.passed else "FAILED its verification")
+                         else "passed" if outcome[0].passed else "FAILED its verification")
                 progress(f"  {name} {state}")
             yield name, outcome
 
@@ -210,7 +225,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     for t in targets:
         check_output_path(t, force=force)
     t0 = time.perf_counter()
-    evaluations, warnings, design_failures = {}, [], {}
+    evaluations, figures, warnings, design_failures = {}, {}, [], {}
     warm = None
     for name, outcome in _evaluate_all(names, dm, workers, progress,
                                        warm_adaptive=controller == "all" and "adaptive" in names):
@@ -224,7 +239,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
             design_failures[name] = str(outcome)   # one design failing does not stop the others
             warnings.append(f"{name}: design failed: {outcome}")
         else:
-            evaluations[name] = outcome
+            evaluations[name], figures[name] = outcome
     evaluations = {n: evaluations[n] for n in names if n in evaluations}
     rows = []
     for name, ev in evaluations.items():
@@ -272,13 +287,9 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         files[out / "step_responses.png"] = figure_png(plot_step_overview(
             {n: ev.nominal for n, ev in evaluations.items()}, verdicts=short))
         files[out / "load_mass.png"] = figure_png(_plot_sweep(evaluations))
-        for name, ev in evaluations.items():
-            if ev.plant_verification is not None:
-                files[out / f"{name}_loop_views.png"] = figure_png(plot_loop_views(ev.plant_verification))
-            worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae)
-            files[out / f"{name}_nominal.png"] = figure_png(plot_closed_loop(
-                [ev.nominal, worst[1]], ["nominal", f"mass x{worst[0]:g} (largest IAE)"],
-                title=f"{name}: {ev.nominal_verdict.summary()}"))
+        for name in evaluations:
+            for fname, png in figures[name].items():
+                files[out / fname] = png
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_group(files, force=force)
     csvs = []
