@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from tlw.plant.atomic import atomic_write, check_output_path
+from tlw.design.loopplots import plot_loop_views
 from tlw.plant.plots import figure_png
 from tlw.plant.standdata import write_stand_csv
 from tlw.report import plots
@@ -453,7 +454,7 @@ def render_report(study: Any, spec_result: Any = None, *,
         '<section id="specification"><h2>Pass/fail against the specification</h2>',
         _spec_html(frame, spec_result), "</section>",
         '<section id="margins"><h2>Stability margins</h2>', _margins_html(margins),
-        "</section>",
+        *_plant_views(study), "</section>",
         '<section id="appendix"><h2>Appendix: assumptions, parameters, seeds, versions</h2>',
         _settings_html(dict(study.settings or {})), "</section>",
     ]
@@ -461,6 +462,25 @@ def render_report(study: Any, spec_result: Any = None, *,
             f'<meta http-equiv="Content-Security-Policy" content="{CSP}">'
             f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>"
             + "\n".join(body) + "</body></html>\n")
+
+
+def _plant_views(study: Any) -> list[str]:
+    """The loop views of each controller's linear law on the plant's linearisations: the
+    worst margins in a line and the Bode / Nyquist / |S|, |T| figure."""
+    out = []
+    for name, pv in dict(getattr(study, "plant_verification", None) or {}).items():
+        w = pv.worst()
+        verdict = "meets the targets at every point" if pv.passed else \
+            f"below the targets at {sum(1 for p in pv.plant_points if p.failures)} points"
+        out.append(f"<h3>{_e(name)} on the plant</h3><p>Worst over {len(pv.plant_points)} "
+                   f"plant linearisations: |GM| {w['gain_margin_dB']:.2f} dB, PM "
+                   f"{w['phase_margin_deg']:.1f} deg, disk margin {w['disk_margin']:.2f}, "
+                   f"max |S| {w['peak_sensitivity']:.2f}; {_e(verdict)}.</p>")
+        out.append(_img(plot_loop_views(pv), f"{name} loop views",
+                        f"{name}: loop broken at the plant input, design model (dashed) and the "
+                        f"plant's linearisations: Bode with the margins, Nyquist with the disk "
+                        f"margin, |S| and |T|."))
+    return out
 
 
 def write_report(path: str | os.PathLike[str], study: Any, spec_result: Any = None, *,

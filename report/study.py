@@ -39,6 +39,7 @@ import scipy
 
 import tlw
 from tlw.design.evaluate import controller_margins
+from tlw.design.verification import verify_on_plant
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.design.verdict import judge
 from tlw.plant.params import load_params, params_to_dict
@@ -137,6 +138,11 @@ class StudyResult:
         The worst run of each controller repeated and recorded as the stand would have
         (:func:`tlw.report.worst.stand_record`); not part of the JSON (empty after
         :meth:`from_json`).
+    plant_verification : mapping controller -> PlantVerification
+        The controller's linear law on the plant's linearisations
+        (:func:`tlw.design.verification.verify_on_plant`), for the report's loop views;
+        controllers without a linear law are absent. In the JSON as ``to_dict()``; empty after
+        :meth:`from_json`.
     """
 
     runs: pd.DataFrame
@@ -145,6 +151,7 @@ class StudyResult:
     settings: Mapping[str, Any]
     worst: Mapping[str, list] = field(default_factory=dict)
     worst_records: Mapping[str, Any] = field(default_factory=dict)
+    plant_verification: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.runs, pd.DataFrame):
@@ -152,7 +159,8 @@ class StudyResult:
         missing = [c for c in ("controller", "scenario_id") if c not in self.runs]
         if missing:
             raise StudyError(f"runs: expected the columns {missing}")
-        for name in ("traces", "margins", "settings", "worst", "worst_records"):
+        for name in ("traces", "margins", "settings", "worst", "worst_records",
+                     "plant_verification"):
             object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
     @property
@@ -169,6 +177,8 @@ class StudyResult:
                            for c, tr in self.traces.items()},
                 "margins": _clean(dict(self.margins)), "settings": _clean(dict(self.settings)),
                 "worst": {c: list(v) for c, v in self.worst.items()},
+                "plant_verification": _clean({c: v.to_dict()
+                                              for c, v in self.plant_verification.items()}),
                 "verdicts": _clean(verdict_counts(self.runs).to_dict(orient="records")),
                 "failures": _clean(failed_runs(self.runs).to_dict(orient="records"))}
 
@@ -290,6 +300,8 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
     # Designed here once: for the margins, and cached for in-process (and forked) workers.
     designed = {name: design_controller(ctx, name) for name in definition.controllers}
     margins = {name: _margins(c, dm) for name, c in designed.items()}
+    verified = {name: verify_on_plant(c, dm.params, design_model=dm, name=name)
+                for name, c in designed.items() if c.measurement_law() is not None}
     tmp = tempfile.TemporaryDirectory(prefix="tlw-study-") if workdir is None else None
     try:
         root = Path(tmp.name if tmp else workdir)
@@ -355,4 +367,4 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
                       "n_runs": len(tasks), "n_computed": n_run, "n_reused": len(tasks) - n_run,
                       "elapsed_s": time.perf_counter() - t_start, "fingerprint": ctx.fingerprint},
     }
-    return StudyResult(runs, traces, margins, settings, worst, worst_records)
+    return StudyResult(runs, traces, margins, settings, worst, worst_records, verified)

@@ -320,7 +320,9 @@ def test_report_of_a_real_short_study(tmp_path):
     p = parse(text)
     assert p.errors == [] and p.stack == []
     imgs = [a["src"] for t, a in p.tags if t == "img"]
-    assert len(imgs) == 4
+    # The four study plots, then the loop views of each controller on the plant.
+    assert len(imgs) == 4 + 2
+    assert "pi on the plant" in text and "lqr on the plant" in text
     assert all(base64.b64decode(s.split(",", 1)[1])[:8] == PNG_SIGNATURE for s in imgs)
     rk = rank_controllers(study.runs)
     assert sorted(rk["controller"]) == ["lqr", "pi"]
