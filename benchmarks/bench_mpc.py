@@ -66,8 +66,10 @@ def _stats(times: np.ndarray) -> dict:
 
 
 def _controller(dm, solver: str, **kw) -> MPC:
+    # Without the move profile: the step then drives the voltage and rate limits, so that the
+    # QP, not only the unconstrained law, is what is timed.
     return MPC(dm, solver=solver, rate_limit_V_per_sample=RATE_V, dead_zone=False,
-               operating_stroke_m=dm.operating_stroke_m, **kw)
+               operating_stroke_m=dm.operating_stroke_m, move_limits=None, **kw)
 
 
 def _pycontrol_peer(dm, ours: MPC, states: list[dict]) -> dict:

@@ -48,12 +48,21 @@ def bench_report(duration_s: float = 10.0, n_montecarlo: int = 14, with_dask: bo
         t0 = time.perf_counter()
         local = run_study(d, workdir=os.path.join(work, "local"), n_workers=2, progress=False)
         t_local = time.perf_counter() - t0
+        os.environ["TLW_CLOSED_LOOP"] = "python"
+        try:
+            t0 = time.perf_counter()
+            run_study(d, workdir=os.path.join(work, "python"), n_workers=2, progress=False)
+            t_python = time.perf_counter() - t0
+        finally:
+            del os.environ["TLW_CLOSED_LOOP"]
         record = {"benchmark": "report_6_controllers_x_50_scenarios_10s", "unit": "s",
-                  "figure": t_local, "runs": len(local.runs),
+                  "figure": t_local, "python_path_figure": t_python, "runs": len(local.runs),
                   "scenarios": int(local.runs["scenario_id"].nunique()),
                   "diverged": int(local.runs["diverged"].sum()),
                   "cpu_count": os.cpu_count(),
-                  "target": "local <= 60 s on 2 cores; Dask 2 workers within 1.3x of local"}
+                  "target": "local <= 10 s on 2 cores (python_path_figure: the same study "
+                            "with every closed loop on the Python path); Dask 2 workers within "
+                            "1.3x of local"}
         if with_dask:
             from dask.distributed import Client, LocalCluster
             t0 = time.perf_counter()

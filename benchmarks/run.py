@@ -101,21 +101,38 @@ def bench_identification(params) -> None:
     _emit(bench_greybox())
 
 
-def bench_design(params) -> None:
-    """MPC per-step time beside cvxpy and python-control; tlw design --controller all."""
+def _timed_cli(argv, env_extra=None) -> tuple[float, float, int]:
+    """(wall s, CPU s of the command and its children, exit status) of ``tlw ARGV``."""
+    import resource
     import subprocess
+    env = {**os.environ, **(env_extra or {})}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "tlw.cli", *argv], capture_output=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, proc.returncode
+
+
+def bench_design(params) -> None:
+    """MPC per-step time beside cvxpy and python-control; tlw design --controller all as a
+    user gets it (compiled closed loop, 2 processes) beside the same job with every run on the
+    Python path (TLW_CLOSED_LOOP=python), in one run."""
     import tempfile
 
     from bench_mpc import bench_mpc
     _emit(bench_mpc())
-    with tempfile.TemporaryDirectory() as out:
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "tlw.cli", "design", "--controller", "all", "--out", out],
-                       check=True, capture_output=True)
-        elapsed = time.perf_counter() - t0
-    _emit({"benchmark": "design_all_controllers", "unit": "s", "figure": elapsed,
-           "peer": None, "peer_figure": None, "ratio_peer_over_ours": None,
-           "target": "<= 30 s: design, nominal step and 11-point load-mass sweep for every controller"})
+    figures = {}
+    for label, env in (("compiled", None), ("python", {"TLW_CLOSED_LOOP": "python"})):
+        with tempfile.TemporaryDirectory() as out:
+            figures[label] = _timed_cli(["design", "--controller", "all", "--out", out], env)
+    (wall, cpu, status), (p_wall, p_cpu, _) = figures["compiled"], figures["python"]
+    _emit({"benchmark": "design_all_controllers", "unit": "s", "figure": wall, "cpu_s": cpu,
+           "exit_status": status, "peer": "the same job, every closed loop on the Python path",
+           "peer_figure": p_wall, "peer_cpu_s": p_cpu, "ratio_peer_over_ours": p_wall / wall,
+           "target": "<= 20 s: 10 designs, each verified on the plant's linearisations and on "
+                     "the nonlinear plant (nominal, 11 masses, 4 force cases, runs until settled)"})
 
 
 def bench_robustness(params) -> None:
