@@ -109,5 +109,22 @@ def test_designs_on_worker_processes_give_the_same_results():
         # Seeded and independent: the same runs, the same figures, bit for bit.
         assert here[name].nominal_metrics == there[name].nominal_metrics
         assert here[name].failures == there[name].failures
-        assert (here[name].plant_verification.to_dict()
-                == there[name].plant_verification.to_dict())
+        # The linear analysis agrees to rounding: multi-threaded BLAS sums in an order that
+        # may differ between processes (measured differences ~1e-13 relative).
+        _assert_close(here[name].plant_verification.to_dict(),
+                      there[name].plant_verification.to_dict())
+
+
+def _assert_close(a, b, path="verification"):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _assert_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12, nan_ok=True), path
+    else:
+        assert a == b, path
