@@ -19,11 +19,12 @@ from tlw.design.base import MEASURED, DesignError
 from tlw.design.metrics import StepMetrics, step_metrics
 from tlw.design.stepplots import plot_closed_loop
 from tlw.plant.layout import STATE_NAMES
+from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
 from tlw.plant.standdata import StandData
 
 __all__ = ["Scenario", "ClosedLoopResult", "SettleRule", "SETTLE_RULE", "stop_reason",
-           "sustained_oscillation",
+           "sustained_oscillation", "RunSetup", "run_setup",
            "noise_stream", "mid_stroke", "first_index", "readonly"]
 
 def readonly(a) -> np.ndarray:
@@ -338,3 +339,50 @@ def sustained_oscillation(y: np.ndarray, pp_m: float, ratio: float, crossings: i
     half = y.size // 2
     first, second = float(np.ptp(y[:half])), float(np.ptp(y[half:]))
     return first > pp_m and second > pp_m and second >= ratio * first
+
+
+@dataclass(frozen=True, eq=False)
+class RunSetup:
+    """What both runners derive from a scenario before the first sample: the sample time
+    ``dt`` [s], starting stroke ``s0`` [m], reference ``r`` (n,) [m], the holding steady state
+    ``op``, the measurement chain's noise streams (n,) and quanta, and the command's limit,
+    saturation level and DAC step (0: off) with its largest count."""
+
+    dt: float
+    s0: float
+    r: np.ndarray
+    op: Any
+    noise_position_m: np.ndarray
+    noise_pressure_1_Pa: np.ndarray
+    noise_pressure_2_Pa: np.ndarray
+    position_quantum_m: float
+    pressure_quantum_Pa: float
+    command_max_V: float
+    saturation_level_V: float
+    dac_quantum_V: float
+    dac_counts: int
+
+    @property
+    def n(self) -> int:
+        return int(self.r.size)
+
+
+def run_setup(controller, params: PlantParams, scenario: Scenario) -> RunSetup:
+    """The :class:`RunSetup` of a run: the one place the runners' inputs are derived."""
+    dt = controller.sample_time_s
+    s0 = mid_stroke(params) if scenario.initial_stroke_m is None else scenario.initial_stroke_m
+    r = np.ascontiguousarray(scenario.reference(dt, s0), dtype=float)
+    n = r.size
+    st = params.stand
+    seed, on = int(scenario.seed), bool(scenario.noise)
+    u_max = float(params.valve.command_max_V)
+    q_dac = st.command_quantum_V if scenario.command_dac else 0.0
+    return RunSetup(
+        dt, s0, r, steady_state(params, s0, 0.0),
+        noise_stream(seed, "position encoder", n, st.position_noise_m if on else 0.0),
+        noise_stream(seed, "pressure_1_Pa", n, st.pressure_noise_Pa if on else 0.0),
+        noise_stream(seed, "pressure_2_Pa", n, st.pressure_noise_Pa if on else 0.0),
+        st.position_quantum_m if scenario.quantise else 0.0,
+        st.pressure_quantum_Pa if scenario.quantise else 0.0,
+        u_max, min(u_max, controller.command_limit_V) * (1.0 - 1e-9), q_dac,
+        math.floor(u_max / q_dac * (1 + 1e-12)) if q_dac else 0)

@@ -46,7 +46,7 @@ from numba import njit
 from tlw.design.adaptive import GainScheduledController, SelfTuningController
 from tlw.design.base import Controller, DesignError
 from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, first_index,
-                                    mid_stroke, noise_stream, stop_reason)
+                                    run_setup, stop_reason)
 from tlw.design.deadbeat import DampedDeadBeat
 from tlw.design.fastlaws import (_clip, _db_step, _dead_zone, _fz_step, _gs_step, _pid_step,
                                  _seq_step, _sf_step, db_arrays, db_write_back, fz_arrays,
@@ -61,7 +61,6 @@ from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
 from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, _step_into
 from tlw.plant.layout import N_STATES, P_F_EXT, pack
-from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
 
 __all__ = ["supports", "run_closed_loop_compiled"]
@@ -475,22 +474,12 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
         raise DesignError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
     if not (1e-13 <= rtol <= 1e-2):
         raise DesignError(f"rtol: expected a value in [1e-13, 1e-2], got {rtol}")
-    dt = controller.sample_time_s
-    s0 = mid_stroke(params) if scenario.initial_stroke_m is None else scenario.initial_stroke_m
-    r = np.ascontiguousarray(scenario.reference(dt, s0), dtype=float)
-    n = r.size
-    op = steady_state(params, s0, 0.0)
-    st = params.stand
-    seed, on = int(scenario.seed), bool(scenario.noise)
-    n_pos = noise_stream(seed, "position encoder", n, st.position_noise_m if on else 0.0)
-    n_p1 = noise_stream(seed, "pressure_1_Pa", n, st.pressure_noise_Pa if on else 0.0)
-    n_p2 = noise_stream(seed, "pressure_2_Pa", n, st.pressure_noise_Pa if on else 0.0)
-    q_pos = st.position_quantum_m if scenario.quantise else 0.0
-    q_p = st.pressure_quantum_Pa if scenario.quantise else 0.0
-    u_max = float(params.valve.command_max_V)
-    sat_level = min(u_max, controller.command_limit_V) * (1.0 - 1e-9)
-    q_dac = st.command_quantum_V if scenario.command_dac else 0.0
-    k_dac = math.floor(u_max / q_dac * (1 + 1e-12)) if q_dac else 0
+    su = run_setup(controller, params, scenario)
+    dt, s0, r, n, op = su.dt, su.s0, su.r, su.n, su.op
+    n_pos, n_p1, n_p2 = su.noise_position_m, su.noise_pressure_1_Pa, su.noise_pressure_2_Pa
+    q_pos, q_p = su.position_quantum_m, su.pressure_quantum_Pa
+    u_max, sat_level = su.command_max_V, su.saturation_level_V
+    q_dac, k_dac = su.dac_quantum_V, su.dac_counts
 
     pv = pack(params)
     pv_after = pv.copy()

@@ -24,7 +24,6 @@ sample at ``force_step_time_s`` on, the slot ``P_F_EXT`` of the packed parameter
 
 from __future__ import annotations
 
-import math
 import os
 import time
 
@@ -33,12 +32,11 @@ import numpy as np
 from tlw.design import fastloop
 from tlw.design.base import Controller, DesignError
 from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, SettleRule,
-                                    first_index, mid_stroke, noise_stream, stop_reason)
+                                    first_index, run_setup, stop_reason)
 from tlw.design.plant_model import DesignModel
 from tlw.design.stepplots import plot_closed_loop
 from tlw.plant.integrate import STATUS_OK, make_stepper
 from tlw.plant.layout import P_F_EXT, pack
-from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
 
 __all__ = ["Scenario", "SettleRule", "SETTLE_RULE", "ClosedLoopResult", "run_closed_loop",
@@ -128,22 +126,12 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
                               and fastloop.supports(controller)):
         return fastloop.run_closed_loop_compiled(controller, params, scenario, rtol=rtol,
                                                  reset=reset)
-    dt = controller.sample_time_s
-    s0 = mid_stroke(params) if scenario.initial_stroke_m is None else scenario.initial_stroke_m
-    r = scenario.reference(dt, s0)
-    n = r.size
-    op = steady_state(params, s0, 0.0)
-    st = params.stand
-    seed, on = int(scenario.seed), bool(scenario.noise)
-    n_pos = noise_stream(seed, "position encoder", n, st.position_noise_m if on else 0.0)
-    n_p1 = noise_stream(seed, "pressure_1_Pa", n, st.pressure_noise_Pa if on else 0.0)
-    n_p2 = noise_stream(seed, "pressure_2_Pa", n, st.pressure_noise_Pa if on else 0.0)
-    q_pos = st.position_quantum_m if scenario.quantise else 0.0
-    q_p = st.pressure_quantum_Pa if scenario.quantise else 0.0
-    u_max = float(params.valve.command_max_V)
-    sat_level = min(u_max, controller.command_limit_V) * (1.0 - 1e-9)
-    q_dac = st.command_quantum_V if scenario.command_dac else 0.0
-    k_dac = math.floor(u_max / q_dac * (1 + 1e-12)) if q_dac else 0
+    su = run_setup(controller, params, scenario)
+    dt, s0, r, n, op = su.dt, su.s0, su.r, su.n, su.op
+    n_pos, n_p1, n_p2 = su.noise_position_m, su.noise_pressure_1_Pa, su.noise_pressure_2_Pa
+    q_pos, q_p = su.position_quantum_m, su.pressure_quantum_Pa
+    u_max, sat_level = su.command_max_V, su.saturation_level_V
+    q_dac, k_dac = su.dac_quantum_V, su.dac_counts
 
     if plant == "nonlinear":
         stepper = make_stepper()

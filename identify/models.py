@@ -7,7 +7,7 @@ covariance, and the discrete innovations form
 
     x(t+1) = A x(t) + B u(t) + K e(t),   y(t) = C x(t) + D u(t) + e(t)
 
-which gives all three prediction modes of STYLE.md, named explicitly:
+which gives all three prediction modes, named explicitly:
 
 - ``simulate(exp)``: free run, from the inputs only (``K`` unused);
 - ``predict(exp, 1)``: one step ahead (the Kalman predictor with gain ``K``);

@@ -1,6 +1,6 @@
 """Grey-box estimation of the plant's physical parameters (tlw.identify.greybox).
 
-Truth recovery (STYLE.md, habit 11): stand records are simulated by the plant itself
+Truth recovery: stand records are simulated by the plant itself
 (tlw.plant.experiments.run_experiment) with KNOWN parameters, the paper's values perturbed by
 -20..+30 %, with and without the stand's noise and quantisation, and the fit starts from the
 paper's values. The model is then exact, so without noise the estimates must come back to

@@ -1,6 +1,6 @@
 """State and joint state-parameter estimation on the nonlinear plant (tlw.identify.kalman).
 
-Truth recovery (STYLE.md sec. 11): the paper's plant is simulated, measured through the
+Truth recovery: the paper's plant is simulated, measured through the
 stand's chain (noise and quantisation), and filtered with the same model; the estimates are
 compared to the simulated states. References: Simon, Optimal State Estimation, 2006, ch. 13-14
 (EKF, UKF; parameter estimation by state augmentation, sec. 13.4); Wan & van der Merwe, "The

@@ -5,7 +5,7 @@ QP; without active constraints the MPC is the finite-horizon LQ law of the same 
 sec. 3.4 (soft constraints, exact L1 penalty); Pannocchia & Rawlings, AIChE J. 49(2), 2003
 and Maeder, Borrelli & Morari, Automatica 45(10), 2009 (offset-free MPC with a disturbance
 model: zero steady-state error for a constant disturbance); Goldfarb & Idnani, Math.
-Programming 27, 1983 (dual active-set QP). Two kinds of check (STYLE.md sec. 11):
+Programming 27, 1983 (dual active-set QP). Two kinds of check:
 independent implementations agreeing (three QP solvers; a backward Riccati recursion written
 here in the model's own coordinates) and closed-form truths (offset-free steady state, limits).
 The plant is the design model's own discrete linear system unless the test says otherwise.
