@@ -17,13 +17,15 @@ from typing import Any
 
 import numpy as np
 
+from tlw.plant.errors import TlwError
+
 __all__ = ["MEASURED", "Controller", "DesignError", "DeadZoneCompensation", "saturate"]
 
 #: The measured signals a controller receives, in this order.
 MEASURED = ("stroke_m", "pressure_1_Pa", "pressure_2_Pa")
 
 
-class DesignError(ValueError):
+class DesignError(TlwError, ValueError):
     """A design that cannot meet its target, or bad design settings: one line, says why."""
 
 

@@ -59,6 +59,7 @@ from tlw.design.mpc_qp import STROKE_UNIT_M, solve_dual_active_set
 from tlw.design.pid import PID
 from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
+from tlw.plant.compiled import announce_first_build
 from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, _step_into
 from tlw.plant.layout import N_STATES, P_F_EXT, pack
 from tlw.plant.params import PlantParams
@@ -543,6 +544,7 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
     clock = time.perf_counter
     t_start = clock()
     k, resume = 0, False
+    announce_first_build(_run, "the closed loop (every catalogue controller with the plant)", 30)
     while True:
         k, why = _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_pos,
                       n_p1, n_p2, float(q_pos), float(q_p), u_max, float(sat_level), float(q_dac),

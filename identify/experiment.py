@@ -27,12 +27,13 @@ import numpy as np
 import pandas as pd
 
 from tlw.plant.standdata import StandData, read_stand_csv
+from tlw.plant.errors import TlwError
 
 __all__ = ["Experiment", "IdentificationError", "load_experiments", "file_sha256",
            "check_same_signals", "integer_setting"]
 
 
-class IdentificationError(ValueError):
+class IdentificationError(TlwError, ValueError):
     """Bad data or settings for an estimator: says what was expected and what was received."""
 
 

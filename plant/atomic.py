@@ -6,7 +6,7 @@ fsync'ed, and only then renamed onto the target, so a crash, a full disk or Ctrl
 either the complete new file or no change at all; the temporary file is removed on any
 exception, ``KeyboardInterrupt`` included. An existing target is refused unless ``force`` is
 given (:class:`OutputExistsError`, a :class:`FileExistsError`); a missing or unwritable
-directory raises :class:`OutputError` (an :class:`OSError`). Both carry one-line messages
+directory raises :class:`OutputPathError` (an :class:`OSError`). Both carry one-line messages
 meant to be shown to a CLI user as they are.
 
 >>> import tempfile, pathlib
@@ -36,8 +36,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any, Union
 
+from .errors import TlwError
 __all__ = [
-    "OutputError", "OutputExistsError", "check_output_path", "atomic_write", "atomic_output",
+    "OutputPathError", "OutputExistsError", "check_output_path", "atomic_write", "atomic_output",
     "atomic_write_group",
 ]
 
@@ -49,11 +50,11 @@ Content = Union[bytes, bytearray, memoryview, str, Callable[[IO[Any]], Any],
 _MODES = ("w", "wb")
 
 
-class OutputError(OSError):
+class OutputPathError(TlwError, OSError):
     """An output file cannot be written (missing or unwritable directory, full disk, ...)."""
 
 
-class OutputExistsError(OutputError, FileExistsError):
+class OutputExistsError(OutputPathError, FileExistsError):
     """The output file exists and ``force`` was not given."""
 
 
@@ -80,21 +81,21 @@ def check_output_path(path: str | os.PathLike[str], *, force: bool = False) -> P
     ------
     OutputExistsError
         The file exists and `force` is False.
-    OutputError
+    OutputPathError
         `path` is a directory, or its directory is missing, not a directory or not writable.
     """
     target = Path(os.fspath(path))
     if target.is_dir():
-        raise OutputError(f"cannot write {target}: it is a directory")
+        raise OutputPathError(f"cannot write {target}: it is a directory")
     if (target.exists() or target.is_symlink()) and not force:
         raise OutputExistsError(_exists_message(target))
     parent = target.parent
     if not parent.exists():
-        raise OutputError(f"cannot write {target}: directory {parent} does not exist")
+        raise OutputPathError(f"cannot write {target}: directory {parent} does not exist")
     if not parent.is_dir():
-        raise OutputError(f"cannot write {target}: {parent} is not a directory")
+        raise OutputPathError(f"cannot write {target}: {parent} is not a directory")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"cannot write {target}: directory {parent} is not writable")
+        raise OutputPathError(f"cannot write {target}: directory {parent} is not writable")
     return target
 
 
@@ -138,7 +139,7 @@ class _Pending:
             fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.",
                                         suffix=".tmp")
         except OSError as exc:
-            raise OutputError(_describe_os_error(target, exc)) from exc
+            raise OutputPathError(_describe_os_error(target, exc)) from exc
         self.tmp = Path(name)
         self.owned = True
         try:
@@ -165,7 +166,7 @@ class _Pending:
             os.fsync(self.file.fileno())
             self.file.close()
         except OSError as exc:
-            raise OutputError(_describe_os_error(self.target, exc)) from exc
+            raise OutputPathError(_describe_os_error(self.target, exc)) from exc
 
     def commit(self, force: bool) -> None:
         """Rename the finished temporary file onto the target."""
@@ -174,10 +175,10 @@ class _Pending:
                 os.replace(self.tmp, self.target)
             else:
                 self._link_no_clobber()
-        except OutputError:
+        except OutputPathError:
             raise
         except OSError as exc:
-            raise OutputError(_describe_os_error(self.target, exc)) from exc
+            raise OutputPathError(_describe_os_error(self.target, exc)) from exc
         self.owned = False
         _fsync_dir(self.target.parent)
 
@@ -280,7 +281,7 @@ def atomic_write(path: str | os.PathLike[str], content: Content, *, force: bool 
     ------
     OutputExistsError
         The file exists and `force` is False.
-    OutputError
+    OutputPathError
         The directory is missing or unwritable, or flushing or renaming failed.
     Exception
         Whatever `write_fn` raises, unchanged, after the temporary file is removed.
@@ -322,7 +323,7 @@ def atomic_output(path: str | os.PathLike[str], force: bool = False, mode: str =
 
     Raises
     ------
-    OutputExistsError, OutputError
+    OutputExistsError, OutputPathError
         As :func:`atomic_write`.
     """
     target = check_output_path(path, force=force)
@@ -363,7 +364,7 @@ def atomic_write_group(outputs: Mapping[str | os.PathLike[str], Content], *,
     ------
     OutputExistsError
         One of the files exists and `force` is False (nothing is written).
-    OutputError
+    OutputPathError
         A directory is missing or unwritable, two entries name the same file, or a rename
         failed (the message lists the files already in place).
     """
@@ -374,7 +375,7 @@ def atomic_write_group(outputs: Mapping[str | os.PathLike[str], Content], *,
         target = check_output_path(path, force=force)
         key = os.path.normcase(os.path.abspath(target))
         if key in seen:
-            raise OutputError(f"cannot write {target}: named twice in one group "
+            raise OutputPathError(f"cannot write {target}: named twice in one group "
                               f"(also as {seen[key]})")
         seen[key] = target
         targets.append(target)
@@ -390,7 +391,7 @@ def atomic_write_group(outputs: Mapping[str | os.PathLike[str], Content], *,
         for target, pending in zip(targets, pendings):
             try:
                 pending.commit(force)
-            except OutputError as exc:
+            except OutputPathError as exc:
                 if done:
                     written = ", ".join(str(p) for p in done)
                     raise type(exc)(f"{exc}; already written: {written}") from exc

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .compiled import announce_first_build
 from .layout import N_STATES
 from .model import rhs
 
@@ -160,6 +161,7 @@ def integrate(y0, u, dt, p, rtol, method="bs23"):
     Returns (states, status, accepted steps, rejected steps).
     """
     a, b, e, expo, span = _method(method)
+    announce_first_build(_integrate_one, "the plant", 20)
     out = np.empty((len(u), N_STATES))
     status, acc, rej = _integrate_one(np.asarray(y0, float), np.asarray(u, float), float(dt),
                                       np.asarray(p, float), float(rtol), a, b, e, expo, span,
@@ -184,6 +186,7 @@ def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
     Returns (states (v, n, N_STATES), status (v,)).
     """
     a, b, e, expo, span = _method(method)
+    announce_first_build(_batch, "the plant's parallel batch", 25)
     return _batch(np.ascontiguousarray(y0s, float), np.ascontiguousarray(us, float), float(dt),
                   np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, span, STATE_SCALE)
 
@@ -253,6 +256,7 @@ def make_stepper(method="bs23"):
     sample interval with the command held: the closed-loop runner's plant step (about 10 us;
     :func:`_step_into`, which allocates nothing but the returned state)."""
     a, b, e, expo, _ = _method(method)
+    announce_first_build(_step_into, "the plant's sample step", 20)
     out = np.empty((2, N_STATES))
     k = np.empty((b.shape[0], N_STATES))
     tmp = np.empty(N_STATES)

@@ -56,7 +56,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from .errors import ParameterError
 from .params import Geometry
@@ -90,7 +89,7 @@ class _ArrayRecord:
         """Plain data for JSON: a float per field for scalar input, else nested lists."""
         return {f.name: getattr(self, f.name).tolist() for f in dataclasses.fields(self)}
 
-    def to_pandas(self) -> pd.DataFrame:
+    def to_pandas(self) -> "pd.DataFrame":
         """One row per sample (a single row for scalar input), one column per field.
 
         Raises :class:`ValueError` for input of more than one dimension.
@@ -98,6 +97,7 @@ class _ArrayRecord:
         if len(self.shape) > 1:
             raise ValueError(
                 f"to_pandas: expected scalar or 1-D stroke input, got shape {self.shape}")
+        import pandas as pd      # imported here: the command line's kinematics needs no pandas
         return pd.DataFrame({f.name: np.atleast_1d(getattr(self, f.name))
                              for f in dataclasses.fields(self)})
 

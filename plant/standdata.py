@@ -464,7 +464,7 @@ def write_stand_csv(path: str | os.PathLike[str], data: StandData, *,
     ------
     OutputExistsError
         The file exists and `force` is False.
-    OutputError
+    OutputPathError
         The directory is missing or not writable.
     """
     if not isinstance(data, StandData):

@@ -491,7 +491,7 @@ def write_report(path: str | os.PathLike[str], study: Any, spec_result: Any = No
 
     Raises :class:`tlw.plant.atomic.OutputExistsError` before rendering or writing anything
     when `path` or one of the CSVs exists and `force` is False,
-    :class:`tlw.plant.atomic.OutputError` for an unwritable directory. Returns the written
+    :class:`tlw.plant.atomic.OutputPathError` for an unwritable directory. Returns the written
     path of the page.
     """
     records = dict(getattr(study, "worst_records", None) or {})

@@ -41,6 +41,7 @@ from typing import Any, Mapping
 
 import pandas as pd
 
+from tlw.plant.errors import TlwError
 from .verdicts import FAILURE_KINDS, STATUSES, failure_kind, verdict_counts
 
 __all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecResult"]
@@ -66,7 +67,7 @@ MARGIN_LIMITS = MappingProxyType({
 _TOP_KEYS = ("name", "description", "limits", "allowed_verdicts")
 
 
-class SpecError(ValueError):
+class SpecError(TlwError, ValueError):
     """A specification that cannot be used; the message names the key."""
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from tlw.plant import atomic
 from tlw.plant.atomic import (
-    OutputError, OutputExistsError, atomic_output, atomic_write, atomic_write_group,
+    OutputPathError, OutputExistsError, atomic_output, atomic_write, atomic_write_group,
     check_output_path,
 )
 
@@ -62,7 +62,7 @@ def test_refuses_to_overwrite_without_force(tmp_path):
     with pytest.raises(OutputExistsError) as info:
         atomic_write(path, "new")
     assert _one_line(info.value) == f"{path} exists; pass --force to overwrite"
-    assert isinstance(info.value, FileExistsError) and isinstance(info.value, OutputError)
+    assert isinstance(info.value, FileExistsError) and isinstance(info.value, OutputPathError)
     assert path.read_text() == "old"
     assert _leftovers(tmp_path) == []
 
@@ -129,7 +129,7 @@ def test_fsync_failure_is_an_output_error(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(atomic.os, "fsync", no_space)
-    with pytest.raises(OutputError) as info:
+    with pytest.raises(OutputPathError) as info:
         atomic_write(tmp_path / "a.csv", "data")
     assert _one_line(info.value) == f"cannot write {tmp_path / 'a.csv'}: No space left on device"
     assert list(tmp_path.iterdir()) == []
@@ -140,7 +140,7 @@ def test_fsync_failure_is_an_output_error(tmp_path, monkeypatch):
 
 def test_missing_directory(tmp_path):
     path = tmp_path / "no" / "such" / "a.csv"
-    with pytest.raises(OutputError) as info:
+    with pytest.raises(OutputPathError) as info:
         atomic_write(path, "x")
     assert _one_line(info.value) == (f"cannot write {path}: directory {path.parent} does not "
                                      "exist")
@@ -150,12 +150,12 @@ def test_missing_directory(tmp_path):
 def test_parent_is_a_file(tmp_path):
     (tmp_path / "plain").write_text("")
     path = tmp_path / "plain" / "a.csv"
-    with pytest.raises(OutputError, match="is not a directory"):
+    with pytest.raises(OutputPathError, match="is not a directory"):
         atomic_write(path, "x")
 
 
 def test_target_is_a_directory(tmp_path):
-    with pytest.raises(OutputError, match="it is a directory"):
+    with pytest.raises(OutputPathError, match="it is a directory"):
         atomic_write(tmp_path, "x", force=True)
 
 
@@ -166,7 +166,7 @@ def test_unwritable_directory(tmp_path):
     locked.mkdir()
     locked.chmod(0o500)
     try:
-        with pytest.raises(OutputError) as info:
+        with pytest.raises(OutputPathError) as info:
             atomic_write(locked / "a.csv", "x")
     finally:
         locked.chmod(0o700)
@@ -180,7 +180,7 @@ def test_permission_denied_when_creating_the_temp_file(tmp_path, monkeypatch):
         raise PermissionError(errno.EACCES, "Permission denied")
 
     monkeypatch.setattr(atomic.tempfile, "mkstemp", denied)
-    with pytest.raises(OutputError) as info:
+    with pytest.raises(OutputPathError) as info:
         atomic_write(tmp_path / "a.csv", "x")
     assert _one_line(info.value) == (f"cannot write {tmp_path / 'a.csv'}: permission denied in "
                                      f"directory {tmp_path}")
@@ -267,7 +267,7 @@ def test_group_failure_in_one_writer_writes_none(tmp_path):
 
 
 def test_group_rejects_the_same_file_twice(tmp_path):
-    with pytest.raises(OutputError, match="named twice"):
+    with pytest.raises(OutputPathError, match="named twice"):
         atomic_write_group({tmp_path / "a.csv": "1", str(tmp_path / "." / "a.csv"): "2"})
     assert list(tmp_path.iterdir()) == []
 

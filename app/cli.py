@@ -12,6 +12,9 @@ import math
 import sys
 from pathlib import Path
 
+from tlw import __version__
+from tlw.plant.errors import TlwError
+
 __all__ = ["main", "build_parser"]
 
 EXAMPLES = """examples:
@@ -28,7 +31,7 @@ EXAMPLES = """examples:
 """
 
 
-class UsageError(Exception):
+class UsageError(TlwError):
     """A bad argument or input: reported in one line, exit status 2."""
 
 
@@ -41,22 +44,12 @@ def _add_out(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
-def _version() -> str:
-    """The installed distribution's version (the source tree's when not installed)."""
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("tlw-workbench")
-    except PackageNotFoundError:
-        from tlw import __version__
-        return __version__
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tlw", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES,
         description="System identification and control design for electrohydraulic positioning "
                     "systems: the planar two-link manipulator of 'Position modelling of planar two-link manipulator with electrohydraulic control system'.")
-    parser.add_argument("--version", action="version", version=f"tlw {_version()}")
+    parser.add_argument("--version", action="version", version=f"tlw {__version__}")
     sub = parser.add_subparsers(dest="subcommand", required=True, metavar="COMMAND")
 
     p = sub.add_parser("kinematics", help="positions, velocities, accelerations of B and D (eqs 1-22)")
@@ -390,17 +383,9 @@ def main(argv: list[str] | None = None) -> int:
         print(message, file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
-    from tlw.plant.atomic import OutputError
-    from tlw.design.base import DesignError
-    from tlw.identify.experiment import IdentificationError
-    from tlw.plant.errors import ParameterError, SignalError, StandDataError
-    from tlw.report.scenarios import StudyError
-    from tlw.report.spec import SpecError
-    user_errors = (UsageError, ParameterError, SignalError, StandDataError, OutputError,
-                   IdentificationError, DesignError, StudyError, SpecError)
     try:
         status = _COMMANDS[args.subcommand](args)
-    except user_errors as exc:
+    except TlwError as exc:
         print(f"tlw {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
