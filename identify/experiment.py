@@ -29,7 +29,7 @@ import pandas as pd
 from tlw.plant.standdata import StandData, read_stand_csv
 from tlw.plant.errors import TlwError
 
-__all__ = ["Experiment", "IdentificationError", "load_experiments", "file_sha256",
+__all__ = ["Experiment", "IdentificationError", "read_experiments", "file_sha256",
            "check_same_signals", "integer_setting"]
 
 
@@ -183,10 +183,16 @@ class Experiment:
         return pd.DataFrame(cols)
 
 
-def load_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str] = ("command_V",),
+def read_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str] = ("command_V",),
                      outputs: Sequence[str] = ("stroke_m",), mapping=None) -> list[Experiment]:
-    """Read stand CSVs (tlw format, or foreign through a ``ColumnMapping``) as experiments."""
-    return [Experiment.from_stand(read_stand_csv(p, mapping=mapping), inputs=inputs, outputs=outputs)
+    """Stand CSVs in the tlw format, or foreign files (CSV, .mat) through a
+    :class:`~tlw.plant.units.ColumnMapping`, as experiments of the named signals.
+
+    >>> exps = read_experiments(["data/prbs_payload0kg.csv"])      # doctest: +SKIP
+    """
+    from tlw.plant.foreign import read_foreign_file
+    return [Experiment.from_stand(read_foreign_file(p, mapping) if mapping is not None
+                                  else read_stand_csv(p), inputs=inputs, outputs=outputs)
             for p in paths]
 
 

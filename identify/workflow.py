@@ -18,9 +18,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from tlw.plant.params import PlantParams
-from tlw.plant.standdata import read_stand_csv
 
-from .experiment import Experiment, IdentificationError
+from .experiment import Experiment, IdentificationError, read_experiments
 
 __all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order"]
 
@@ -263,17 +262,6 @@ def _fit_and_validate(est, val, structure, order, integrator, decimate, horizons
         entry["residuals_independent_of_input"] = bool(test.independent)
         figures["validation"].append(entry)
     return IdentificationReport(model, figures, tuple(est), tuple(val), comparisons, residuals)
-
-
-def read_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str], outputs: Sequence[str],
-                     mapping=None) -> list[Experiment]:
-    """Stand CSVs (or foreign files through ``mapping``) as experiments."""
-    from tlw.plant.foreign import read_foreign_file
-    out = []
-    for p in paths:
-        data = read_foreign_file(p, mapping) if mapping is not None else read_stand_csv(p)
-        out.append(Experiment.from_stand(data, inputs=inputs, outputs=outputs))
-    return out
 
 
 def fit_greybox_files(records, params0: PlantParams, free: Sequence[str], *, max_evaluations: int = 60,

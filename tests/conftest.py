@@ -32,3 +32,16 @@ def recipe(structure: str) -> list[str]:
     if opts.get("decimate", 1) > 1:
         args += ["--decimate", str(opts["decimate"])]
     return args
+
+
+def pytest_terminal_summary(terminalreporter):
+    """One line per reason for the checks that did not run, so a green run cannot hide them."""
+    reasons: dict[str, int] = {}
+    for report in terminalreporter.stats.get("skipped", []):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        reason = reason.removeprefix("Skipped: ")
+        reasons[reason] = reasons.get(reason, 0) + 1
+    if reasons:
+        terminalreporter.write_sep("-", f"{sum(reasons.values())} checks did not run")
+        for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
+            terminalreporter.write_line(f"  {count:4d} skipped: {reason}")

@@ -26,16 +26,28 @@ try:
     ROOT = realdata.real_data_root()
 except Exception:  # noqa: BLE001
     ROOT = None
-# On CI the shared folder lies beside the clone: there a missing data set is a failure.
-if ROOT is None and os.environ.get("CI"):
-    raise RuntimeError("shared/data/real not found beside the project (set TLW_REAL_DATA)")
-pytestmark = pytest.mark.skipif(ROOT is None, reason="shared/data/real not found")
+if ROOT is not None and not ROOT.is_dir():
+    ROOT = None
+# Where the data must be checked (CI sets TLW_REQUIRE_REAL_DATA=1), missing data is a failure
+# (test_real_data_present), not a quiet skip; elsewhere the skips are listed by reason at the
+# end of the run (tests/conftest.py).
+REQUIRED = os.environ.get("TLW_REQUIRE_REAL_DATA", "") not in ("", "0")
+MISSING = "real-data checks: shared/data/real not found beside the clone (set TLW_REAL_DATA)"
+needs_data = pytest.mark.skipif(ROOT is None, reason=MISSING)
+
+
+def test_real_data_present():
+    if ROOT is None and REQUIRED:
+        pytest.fail(MISSING + "; TLW_REQUIRE_REAL_DATA is set, so this is a failure")
+    if ROOT is None:
+        pytest.skip(MISSING)
 
 
 def _whole(est, val):
     return Experiment(np.r_[est.u, val.u], np.r_[est.y, val.y], est.dt_s, est.input_names, est.output_names)
 
 
+@needs_data
 def test_hydraulic_actuator():
     est, val = realdata.hydraulic_actuator()
     m = ARX(3, 2, 1).fit(est).model_
@@ -49,6 +61,7 @@ def test_hydraulic_actuator():
     assert compare(oe, val, mode="simulation").rmse[0] < 1.02
 
 
+@needs_data
 def test_robot_arm():
     est, val = realdata.robot_arm()
     fits = {}
@@ -69,6 +82,7 @@ def _emps_records():
     return est, val, loop, dyn
 
 
+@needs_data
 def test_emps_inverse_dynamics_reproduces_the_reference():
     est, val, loop, dyn = _emps_records()
     ref = realdata.EMPS_REFERENCE
@@ -91,6 +105,7 @@ def test_emps_inverse_dynamics_reproduces_the_reference():
     assert m_sg > 1.03 * ref["mass_kg"]
 
 
+@needs_data
 def test_emps_pulses_enter_as_volts_at_the_drive_command():
     est, val, loop, _ = _emps_records()
     # The controller law of the description explains the recorded vir sample by sample with no
@@ -119,6 +134,7 @@ def _rms_mm(q, y):
     return 1e3 * float(np.sqrt(np.mean((q - y) ** 2)))
 
 
+@needs_data
 def test_emps_closed_loop_reproduces_the_validation_record():
     est, val, loop, dyn = _emps_records()
     pulses = realdata.emps_pulses_V()
@@ -143,6 +159,7 @@ def test_emps_closed_loop_reproduces_the_validation_record():
     assert _rms_mm(est_run.position_m, est.y[:, 0]) == pytest.approx(0.0018, abs=0.0003)
 
 
+@needs_data
 def test_emps_reference_to_position_arx():
     est, val = realdata.emps(inputs=("reference_position_m",), outputs=("position_m",))
     # The closed loop reference -> position as a linear model, validated on the pulses record.
