@@ -58,6 +58,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from tlw.design.base import Controller, DeadZoneCompensation, DesignError, saturate
+from tlw.plant.axis_labels import axis_label
 
 __all__ = ["FuzzyPD", "SET_LABELS", "diagonal_rule_table"]
 
@@ -244,7 +245,7 @@ class FuzzyPD(Controller):
         fig = Figure(figsize=(6.0, 4.8), layout="constrained")
         ax = fig.subplots()
         cs = ax.contourf(e * 1e3, de * 1e3, u.T, levels=21, cmap="RdBu_r")
-        fig.colorbar(cs, ax=ax, label="command u [V]")
+        fig.colorbar(cs, ax=ax, label=axis_label("command_V"))
         ax.contour(e * 1e3, de * 1e3, u.T, levels=[0.0], colors="k", linewidths=0.8)
         ax.set_xlabel("error e [mm]")
         ax.set_ylabel("error rate de/dt [mm/s]")

@@ -82,7 +82,7 @@ def _draw_bode(ax_mag: Axes, ax_ph: Axes, data) -> None:
         phase = np.degrees(np.unwrap(np.angle(lw_)))
         phase -= 360.0 * math.ceil(phase[0] / 360.0)
         ax_mag.semilogx(w, mag_db, color=c, lw=lw, label=label, **_line(p))
-        ax_ph.semilogx(w, phase, color=c, lw=lw, **_line(p))
+        ax_ph.semilogx(w, phase, color=c, lw=lw, label=label, **_line(p))
         if math.isfinite(p.gain_margin_dB) and p.gain_margin_frequency_rad_s > 0:
             ax_mag.vlines(p.gain_margin_frequency_rad_s, -p.gain_margin_dB, 0.0, colors=c, lw=2.0,
                           alpha=0.8)
@@ -98,7 +98,8 @@ def _draw_bode(ax_mag: Axes, ax_ph: Axes, data) -> None:
     ax_ph.set_xlabel(FREQUENCY_LABEL)
     for ax in (ax_mag, ax_ph):
         ax.grid(True, which="both", alpha=0.3)
-    ax_mag.legend(loc="lower left", fontsize="x-small")
+    for ax in (ax_mag, ax_ph):
+        ax.legend(loc="lower left", fontsize="x-small")
 
 
 def plot_loop_bode(verification: PlantVerification) -> Figure:

@@ -98,6 +98,7 @@ from matplotlib.figure import Figure
 from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignError, saturate
 from tlw.design.plant_model import DesignModel
 from tlw.design.statefb import StateFeedback
+from tlw.plant.axis_labels import TIME_LABEL, axis_label
 from tlw.plant.layout import pack
 from tlw.plant.linearise import linearise
 from tlw.plant.mechanics import stroke_geometry
@@ -475,9 +476,9 @@ def plot_sequence_transient(result) -> Figure:
             ax.axvspan(t0, t1, color=colours.get(phase, "0.8"), alpha=0.12, lw=0,
                        label=(phase if ax is ax_y and phase not in seen else None))
         seen.add(phase)
-    ax_y.set_ylabel("stroke S_AB [m]")
+    ax_y.set_ylabel(axis_label("stroke_m"))
     ax_e.set_ylabel("control error [mm]")
-    ax_e.set_xlabel("time t [s]")
+    ax_e.set_xlabel(TIME_LABEL)
     for ax in (ax_y, ax_e):
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize="small")

@@ -16,6 +16,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from tlw.design.base import DesignError
+from tlw.plant.axis_labels import TIME_LABEL, axis_label, deviation_label, quantity
 
 __all__ = ["MAX_TRACES", "MAX_POINTS", "plot_closed_loop", "plot_step_overview"]
 
@@ -67,9 +68,9 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
     """Stroke change and reference, command and the two chamber pressures of up to
     :data:`MAX_TRACES` runs, one panel each, against time from the start of the run.
 
-    The stroke is drawn as its change from the starting stroke, in mm (a 10 mm step on a
-    2 m stroke is invisible otherwise); the reference likewise, dashed. ``t_max_s`` [s]
-    limits the time axis (default: the longest run).
+    The stroke is drawn as its deviation from the operating point the run starts at, in mm
+    (a 10 mm step on a 2 m stroke is invisible otherwise); the reference likewise, dashed.
+    ``t_max_s`` [s] limits the time axis (default: the longest run).
     """
     if hasattr(results, "time_s"):
         results = [results]
@@ -92,18 +93,18 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
         ax_s.plot(*_thin(res.time_s, 1e3 * (res.stroke_m - s0)), color=color, lw=1.1,
                   label=lab or "stroke")
         ax_u.plot(*_thin(res.time_s, res.command_V), color=color, lw=0.8, label=lab or None)
-        p = np.asarray(res.pressures_Pa) / 1e6
+        p = quantity("pressure_1_Pa").drawn(res.pressures_Pa)     # both chambers [MPa]
         ax_p1.plot(*_thin(res.time_s, p[:, 0]), color=color, lw=0.8, label=lab or None)
         ax_p2.plot(*_thin(res.time_s, p[:, 1]), color=color, lw=0.8, label=lab or None)
     limit = results[0].settings.get("command_limit_V")
     if limit:
         for sign in (1, -1):
             ax_u.axhline(sign * limit, color="k", lw=0.6, ls=":")
-    ax_s.set_ylabel("stroke change\nS_AB - S_AB(0) [mm]")
-    ax_u.set_ylabel("valve command u [V]")
-    ax_p1.set_ylabel("piston-side\npressure p1 [MPa]")
-    ax_p2.set_ylabel("rod-side\npressure p2 [MPa]")
-    ax_p2.set_xlabel("time t [s]")
+    ax_s.set_ylabel(deviation_label("stroke_m", "mm", width=24))
+    ax_u.set_ylabel(axis_label("command_V"))
+    ax_p1.set_ylabel(axis_label("pressure_1_Pa", width=20))
+    ax_p2.set_ylabel(axis_label("pressure_2_Pa", width=20))
+    ax_p2.set_xlabel(TIME_LABEL)
     t_end = max(float(r.time_s[-1]) for r in results) if t_max_s is None else float(t_max_s)
     for ax in (ax_s, ax_u, ax_p1, ax_p2):
         ax.grid(True, alpha=0.3)
@@ -111,7 +112,8 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
         ax.tick_params(labelbottom=True)
     ax_s.legend(loc="best", fontsize="small")
     if any(labels):
-        ax_u.legend(loc="best", fontsize="small")
+        for ax in (ax_u, ax_p1, ax_p2):
+            ax.legend(loc="best", fontsize="small")
     if title:
         fig.suptitle(title, fontsize="medium")
     return fig
@@ -119,8 +121,9 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
 
 def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
                        verdicts: Mapping[str, str] | None = None) -> Figure:
-    """The stroke change of many controllers' runs against the reference, at most four to a
-    panel; ``verdicts`` (name -> short text) are added to the legend labels.
+    """The stroke deviation from the operating point of many controllers' runs against the
+    reference, at most four to a panel; ``verdicts`` (name -> short text) are added to the
+    legend labels.
 
     ``t_max_s`` [s] limits the time axis to the transient (a run that lasts until settled may
     be 40 s long; its tail is in its verdict).
@@ -151,8 +154,8 @@ def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
                            1e3 * (np.asarray(res.stroke_m)[k] - _origin(res))),
                     color=f"C{i}", lw=1.0, label=label)
         ax.set_xlim(0.0, t_max_s)
-        ax.set_xlabel("time t [s]")
-        ax.set_ylabel("stroke change S_AB - S_AB(0) [mm]")
+        ax.set_xlabel(TIME_LABEL)
+        ax.set_ylabel(deviation_label("stroke_m", "mm", width=28))
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize="x-small")
     return fig

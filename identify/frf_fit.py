@@ -14,6 +14,7 @@ FRFs and models.
 from __future__ import annotations
 
 import math
+import textwrap
 import warnings
 from typing import Any, Sequence
 
@@ -26,6 +27,7 @@ from matplotlib.figure import Figure
 from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.frf import FrequencyResponse, estimate_frf
 from tlw.identify.models import LinearModel
+from tlw.plant.axis_labels import quantity
 
 __all__ = ["FRFFit", "plot_bode"]
 
@@ -419,7 +421,7 @@ def plot_bode(frf: FrequencyResponse, models: Sequence[Any] = (), *, output: int
     mag = np.abs(h)
     phase = np.unwrap(np.angle(h))
     ax_m.semilogx(f, 20 * np.log10(mag), "o", ms=3, color="k", label="FRF estimate")
-    ax_p.semilogx(f, np.degrees(phase), "o", ms=3, color="k")
+    ax_p.semilogx(f, np.degrees(phase), "o", ms=3, color="k", label="FRF estimate")
     if np.all(np.isfinite(std)):
         lo = np.maximum(mag - 2 * std, mag * 1e-3)
         ax_m.fill_between(f, 20 * np.log10(lo), 20 * np.log10(mag + 2 * std), color="0.8",
@@ -437,14 +439,17 @@ def plot_bode(frf: FrequencyResponse, models: Sequence[Any] = (), *, output: int
         name = labels[i] if i < len(labels) else (
             f"{model.kind} model" if isinstance(model, LinearModel) else f"model {i + 1}")
         ax_m.semilogx(fd, 20 * np.log10(np.abs(g)), label=name)
-        ax_p.semilogx(fd, np.degrees(ph))
+        ax_p.semilogx(fd, np.degrees(ph), label=name)
     ax_c.semilogx(f, ch.coherence, "o", ms=3, color="k")
-    ax_m.set_ylabel(f"|{ch.output_names[0]} / {ch.input_names[0]}| [dB]")
+    ratio = f"{quantity(ch.output_names[0]).name} / {quantity(ch.input_names[0]).name}"
+    ax_m.set_ylabel(textwrap.fill(f"magnitude of {ratio} [dB]", 32))
     ax_p.set_ylabel("phase [deg]")
     ax_c.set_ylabel("coherence [-]")
     ax_c.set_ylim(0, 1.05)
-    ax_c.set_xlabel("frequency [Hz]")
+    ax_c.set_xlabel("frequency f [Hz]")
     ax_m.legend(loc="best", fontsize="small")
+    if len(ax_p.get_lines()) > 1:
+        ax_p.legend(loc="best", fontsize="small")
     for ax in (ax_m, ax_p, ax_c):
         ax.grid(True, which="both", alpha=0.3)
     ax_m.set_title(f"FRF ({ch.method.upper()}, {'periodic' if ch.periodic else 'Welch'}, "

@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 
 from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.models import LinearModel
+from tlw.plant.axis_labels import TIME_LABEL, axis_label, deviation_label, quantity
 
 __all__ = ["Comparison", "ResidualTest", "fit_percent", "compare", "residual_analysis",
            "plot_compare", "plot_residuals"]
@@ -292,7 +293,9 @@ def plot_compare(exp: Experiment, comparisons: Comparison | Sequence[Comparison]
                  figure: Figure | None = None) -> Figure:
     """Measured outputs of ``exp`` against model outputs, one axes per output.
 
-    The legend gives each model's fit [%] and the mode it was computed in.
+    The legend gives each model's fit [%] and the mode it was computed in. An output that
+    was detrended (named in ``exp.metadata["offsets"]``) is labelled as a deviation from the
+    operating point; each is drawn in the unit of :mod:`tlw.plant.axis_labels`.
     """
     comps = [comparisons] if isinstance(comparisons, Comparison) else list(comparisons)
     for c in comps:
@@ -301,14 +304,19 @@ def plot_compare(exp: Experiment, comparisons: Comparison | Sequence[Comparison]
     fig = Figure(figsize=(8, 2.6 * exp.y.shape[1] + 0.6), layout="constrained") if figure is None else figure
     axes = fig.subplots(exp.y.shape[1], 1, sharex=True, squeeze=False)[:, 0]
     t = exp.time_s
+    detrended = exp.metadata.get("offsets", {})
     for i, ax in enumerate(axes):
-        ax.plot(t, exp.y[:, i], color="black", lw=1.2, label="measured")
+        name = exp.output_names[i]
+        q = quantity(name)
+        ax.plot(t, q.drawn(exp.y[:, i]), color="black", lw=1.2, label="measured")
         for c in comps:
-            ax.plot(t, c.yhat[:, i], lw=1.0, label=f"{c.label}: {c.fit_percent[i]:.1f} % ({c.mode})")
-        ax.set_ylabel(exp.output_names[i])
+            ax.plot(t, q.drawn(c.yhat[:, i]), lw=1.0,
+                    label=f"{c.label}: {c.fit_percent[i]:.1f} % ({c.mode})")
+        ax.set_ylabel(deviation_label(name, width=32) if name in detrended
+                      else axis_label(name, width=32))
         ax.legend(loc="best", fontsize="small")
         ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("time_s")
+    axes[-1].set_xlabel(TIME_LABEL)
     modes = sorted({c.mode for c in comps})
     fig.suptitle(f"{exp.name or 'experiment'}: fit in {', '.join(modes) or 'no mode'}")
     return fig
@@ -320,12 +328,12 @@ def plot_residuals(test: ResidualTest, *, figure: Figure | None = None) -> Figur
     fig = Figure(figsize=(8, 2.4 * (1 + n_u) + 0.6), layout="constrained") if figure is None else figure
     axes = fig.subplots(1 + n_u, 1, squeeze=False)[:, 0]
     m = test.max_lag
-    panels = [(test.lags[m:], test.autocorrelation[m:], "r_ee",
+    panels = [(test.lags[m:], test.autocorrelation[m:], "autocorrelation r_ee [-]",
                f"autocorrelation of e; Ljung-Box p = {test.ljung_box_p_value:.3g}"
                f" ({'white' if test.white else 'not white'})")]
     for j in range(n_u):
-        panels.append((test.lags, test.cross_correlation[:, j], "r_ue",
-                       f"cross-correlation {test.input_names[j]} -> e; p = {test.cross_p_value[j]:.3g}"
+        panels.append((test.lags, test.cross_correlation[:, j], "cross-correlation r_ue [-]",
+                       f"cross-correlation {quantity(test.input_names[j]).name} -> e; p = {test.cross_p_value[j]:.3g}"
                        f" ({'independent' if test.cross_p_value[j] >= 1 - test.confidence else 'dependent'})"))
     for ax, (lag, r, ylabel, title) in zip(axes, panels):
         ax.bar(lag, r, width=0.6, color="tab:blue")
@@ -335,5 +343,5 @@ def plot_residuals(test: ResidualTest, *, figure: Figure | None = None) -> Figur
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize="medium")
         ax.legend(loc="upper right", fontsize="small")
-    axes[-1].set_xlabel("lag [samples]")
+        ax.set_xlabel("lag [samples]")
     return fig

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from .axis_labels import TIME_LABEL, axis_label, quantity
 from .params import PlantParams
 from .simulate import simulate
 
@@ -73,7 +74,7 @@ def _axes_pair(title: str) -> tuple[Figure, tuple]:
     fig = Figure(figsize=(7.0, 6.0), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
     fig.suptitle(title)
-    axes[-1].set_xlabel("time t [s]")
+    axes[-1].set_xlabel(TIME_LABEL)
     for ax in axes:
         ax.grid(True, alpha=0.3)
     return fig, axes
@@ -83,12 +84,13 @@ def plot_fig5(table: pd.DataFrame) -> Figure:
     """Fig. 5: chamber pressures and piston velocity after the valve step."""
     fig, (ax_p, ax_v) = _axes_pair("Fig. 5: pressure p1 and velocity v_s of the cylinder")
     t = table["time_s"]
-    ax_p.plot(t, table["pressure_1_Pa"] / 1e6, label="p1 (piston side)")
-    ax_p.plot(t, table["pressure_2_Pa"] / 1e6, "--", label="p2 (rod side)")
-    ax_p.set_ylabel("pressure [MPa]")
+    for column, style, label in (("pressure_1_Pa", "-", "p1 (piston side)"),
+                                 ("pressure_2_Pa", "--", "p2 (rod side)")):
+        ax_p.plot(t, quantity(column).drawn(table[column]), style, label=label)
+    ax_p.set_ylabel("chamber pressure [MPa]")
     ax_p.legend()
     ax_v.plot(t, table["piston_velocity_m_per_s"])
-    ax_v.set_ylabel("piston velocity v_s [m/s]")
+    ax_v.set_ylabel(axis_label("piston_velocity_m_per_s"))
     return fig
 
 
@@ -97,9 +99,9 @@ def plot_fig6(table: pd.DataFrame) -> Figure:
     fig, (ax_v, ax_x) = _axes_pair("Fig. 6: velocity v_D and placement x_D of the end point")
     t = table["time_s"]
     ax_v.plot(t, table["v_D_m_per_s"])
-    ax_v.set_ylabel("v_D [m/s]")
+    ax_v.set_ylabel(axis_label("v_D_m_per_s"))
     ax_x.plot(t, table["placement_D_m"], label="placement along the arc (eq 32)")
     ax_x.plot(t, table["x_D_m"] - table["x_D_m"].iloc[0], "--", label="x_D - x_D(0) (eq 17)")
-    ax_x.set_ylabel("x_D [m]")
+    ax_x.set_ylabel("end-point placement from the start x_D [m]")
     ax_x.legend()
     return fig

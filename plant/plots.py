@@ -1,4 +1,8 @@
-"""Plots of stand data (computing stays elsewhere: these only draw)."""
+"""Plots of stand data (computing stays elsewhere: these only draw).
+
+Axis labels come from :mod:`tlw.plant.axis_labels` (re-exported here), the one vocabulary of
+quantities and units that every figure of the workbench uses.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,15 @@ import io
 import pandas as pd
 from matplotlib.figure import Figure
 
-__all__ = ["plot_stand_frame", "figure_png"]
+from .axis_labels import (QUANTITIES, TIME_LABEL, axis_label, deviation_label,  # noqa: F401
+                          quantity)
+
+__all__ = ["plot_stand_frame", "figure_png", "QUANTITIES", "TIME_LABEL", "axis_label",
+           "deviation_label", "quantity"]
+
+#: The pressure columns of a stand record and their legend entries.
+_PRESSURES = (("supply_pressure_Pa", "supply p_s"), ("pressure_1_Pa", "p1 (piston side)"),
+              ("pressure_2_Pa", "p2 (rod side)"))
 
 
 def plot_stand_frame(frame: pd.DataFrame, title: str = "") -> Figure:
@@ -16,18 +28,19 @@ def plot_stand_frame(frame: pd.DataFrame, title: str = "") -> Figure:
     axes = fig.subplots(4, 1, sharex=True)
     t = frame["time_s"]
     axes[0].step(t, frame["command_V"], where="post", lw=0.8)
-    axes[0].set_ylabel("command [V]")
+    axes[0].set_ylabel(axis_label("command_V"))
     axes[1].plot(t, frame["stroke_m"], lw=0.8)
-    axes[1].set_ylabel("stroke S_AB [m]")
-    for name, label in (("supply_pressure_Pa", "supply"), ("pressure_1_Pa", "p1"), ("pressure_2_Pa", "p2")):
+    axes[1].set_ylabel(axis_label("stroke_m"))
+    for name, label in _PRESSURES:
         if name in frame:
-            axes[2].plot(t, frame[name] / 1e6, lw=0.8, label=label)
+            axes[2].plot(t, quantity(name).drawn(frame[name]), lw=0.8, label=label)
     axes[2].set_ylabel("pressure [MPa]")
-    axes[2].legend(loc="upper right", fontsize="small")
+    if axes[2].lines:
+        axes[2].legend(loc="upper right", fontsize="small")
     if "force_N" in frame:
-        axes[3].plot(t, frame["force_N"] / 1e3, lw=0.8)
-    axes[3].set_ylabel("rod force [kN]")
-    axes[3].set_xlabel("time t [s]")
+        axes[3].plot(t, quantity("force_N").drawn(frame["force_N"]), lw=0.8)
+    axes[3].set_ylabel(axis_label("force_N"))
+    axes[3].set_xlabel(TIME_LABEL)
     for ax in axes:
         ax.grid(True, alpha=0.3)
     if title:

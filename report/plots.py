@@ -18,16 +18,23 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-__all__ = ["METRICS_VS_MASS", "plot_step_responses", "plot_metric_vs_mass", "plot_margins",
+from tlw.plant.axis_labels import TIME_LABEL, deviation_label
+
+__all__ = ["METRICS_VS_MASS", "MAX_COLOURED_RUNS", "plot_step_responses", "plot_metric_vs_mass", "plot_margins",
            "plot_ranking"]
 
 #: The metrics drawn against the load mass: runs column, axis label, scale to the shown unit.
 METRICS_VS_MASS: tuple[tuple[str, str, float], ...] = (
-    ("overshoot_pct", "overshoot [%]", 1.0),
-    ("settling_time_s", "settling time (2 %) [s]", 1.0),
-    ("iae", "IAE [mm s]", 1e3),
-    ("abs_offset_m", "|offset| [mm]", 1e3),
+    ("overshoot_pct", "overshoot of the reference [%]", 1.0),
+    ("settling_time_s", "settling time (2 % band) [s]", 1.0),
+    ("iae", "integral of the absolute\nerror IAE [mm s]", 1e3),
+    ("abs_offset_m", "steady-state offset |e| [mm]", 1e3),
 )
+
+#: At most this many scenarios get a colour and a legend entry each in
+#: :func:`plot_step_responses` without ``worst``; beyond it the runs other than the nominal
+#: one are drawn grey, as context, under one legend entry per panel.
+MAX_COLOURED_RUNS = 12
 
 _MARKERS = "osD^vP*X<>"
 
@@ -52,14 +59,16 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
     ----------
     traces : mapping controller -> list of (scenario_id, time_s, stroke_m, reference_m)
         Times [s], stroke and reference [m] as 1-D arrays of equal length (NaN where a run
-        diverged); the stroke is shown relative to the reference's initial value, in mm, the
-        reference dashed black (from the first trace).
+        diverged); the stroke is shown as its deviation from the operating point (the
+        reference's initial value), in mm, the reference dashed black (from the first trace).
     max_columns : int, optional
         Panels per row (default 3).
     worst : mapping controller -> scenario ids, optional
         The controller's worst runs, worst first: drawn in colour (C0 the worst) with their id
         and status in the panel's legend; the other traces (nominal black, the rest grey) are
-        context. Without it every trace has its own colour.
+        context. Without it every trace has its own colour, named in one legend below the
+        panels (with more than :data:`MAX_COLOURED_RUNS` scenarios only the nominal run is
+        coloured, and each panel has its own legend).
     status : mapping (controller, scenario_id) -> verdict status, optional
         Shown in the legend next to each highlighted run.
 
@@ -77,9 +86,10 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
     ids = sorted({str(tr[0]) for c in names for tr in traces[c]})
     colour = {sid: f"C{i % 10}" for i, sid in enumerate(ids)}
     status = status or {}
+    many = worst is None and len(ids) > MAX_COLOURED_RUNS
     for ax, name in zip(axes, names):
         highlight = [str(s) for s in (worst or {}).get(name, [])]
-        first = True
+        first, grey_named = True, False
         drawn = sorted(traces[name], key=lambda tr: str(tr[0]) in highlight)   # worst on top
         for sid, t, y, r in drawn:
             sid = str(sid)
@@ -88,7 +98,7 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
             if first:
                 ax.plot(t, (r - base) * 1e3, "k--", lw=0.9, label="reference")
                 first = False
-            if worst is None:
+            if worst is None and not many:
                 ax.plot(t, (y - base) * 1e3, lw=0.9, color=colour[sid], label=sid)
             elif sid in highlight:
                 j = highlight.index(sid)
@@ -98,16 +108,18 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
             elif sid == "nominal":
                 ax.plot(t, (y - base) * 1e3, lw=1.0, color="k", alpha=0.7, label="nominal")
             else:
-                ax.plot(t, (y - base) * 1e3, lw=0.6, color="0.7", zorder=1)
+                ax.plot(t, (y - base) * 1e3, lw=0.6, color="0.7", zorder=1,
+                        label=None if grey_named else "other runs")
+                grey_named = True
         ax.set_title(str(name))
-        ax.set_xlabel("time t [s]")
-        ax.set_ylabel("stroke change [mm]")
+        ax.set_xlabel(TIME_LABEL)
+        ax.set_ylabel(deviation_label("stroke_m", "mm", width=28))
         ax.grid(True, alpha=0.3)
-        if worst is not None:
+        if worst is not None or many:
             ax.legend(fontsize="x-small", loc="best")
     for ax in axes[len(names):]:
         ax.set_axis_off()
-    if worst is None and len(ids) <= 12:
+    if worst is None and not many:
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside lower center", ncol=min(6, len(labels)),
                    fontsize="small")
@@ -232,6 +244,7 @@ def plot_margins(margins: Mapping[str, Mapping[str, Any] | None]) -> Figure:
                         ha="center", va="bottom", fontsize="small",
                         xytext=(0, 2), textcoords="offset points")
         ax.set_xticks(x, names, rotation=30, ha="right")
+        ax.set_xlabel("controller (nominal loop)")
         ax.set_ylabel(label)
         ax.axhline(0.0, color="k", lw=0.6)
         ax.grid(True, axis="y", alpha=0.3)
@@ -282,6 +295,7 @@ def plot_ranking(ranking: pd.DataFrame, *, column: str = "worst_iae",
                     (v if np.isfinite(v) else top, yi),
                     xytext=(3, 0), textcoords="offset points", va="center", fontsize="small")
     ax.set_yticks(y, [f"{int(k)}. {c}" for k, c in zip(r["rank"], r["controller"].astype(str))])
+    ax.set_ylabel("controller, by rank")
     ax.set_xlabel(label)
     ax.set_xlim(0.0, top * 1.15)
     ax.grid(True, axis="x", alpha=0.3)
