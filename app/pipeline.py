@@ -10,6 +10,8 @@ robustness report (HTML, JSON, CSV) against the bundled specification.
 from __future__ import annotations
 
 import json
+import sys
+import time
 from pathlib import Path
 
 from tlw.design_job import run_design
@@ -25,12 +27,29 @@ __all__ = ["run_pipeline"]
 EXPERIMENT_DURATION_S = 10.0
 
 
-def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False) -> dict:
-    """Run the whole job into ``out_dir``; returns a summary (also written as summary.json)."""
+def _progress_printer():
+    """``say(text)``: one line on stderr with the seconds since the job started (stdout is
+    kept for the summary, or the JSON with ``--json``)."""
+    start = time.monotonic()
+
+    def say(text: str) -> None:
+        print(f"tlw pipeline: [{time.monotonic() - start:5.0f} s] {text}", file=sys.stderr, flush=True)
+    return say
+
+
+def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False, progress=None) -> dict:
+    """Run the whole job into ``out_dir``; returns a summary (also written as summary.json).
+
+    ``progress``: a ``callable(text)`` told what is being done, or None for the default, a line
+    on stderr per stage with the elapsed time; ``False`` for silence.
+    """
+    say = _progress_printer() if progress is None else progress or (lambda text: None)
     out_dir.mkdir(parents=True, exist_ok=True)
+    say("Fig. 3 (kinematics) and Figs. 5-6 (valve-voltage step) ...")
     summary = {"fig3": write_fig3(params, out_dir / "fig3", force=force),
                "fig56": write_fig56(params, out_dir / "fig56", force=force),
                "experiments": []}
+    say("simulating the four stand experiments (step, multisine, PRBS, APRBS) ...")
     stand = out_dir / "stand"
     stand.mkdir(exist_ok=True)
     for seed, signal in enumerate(("step", "multisine", "prbs", "aprbs"), start=1):
@@ -44,18 +63,22 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False) -> 
     csv = {e["signal"]: e["files"][0] for e in summary["experiments"]}
     models = out_dir / "models"
     models.mkdir(exist_ok=True)
+    say("identifying ARX(4,4,1) from the PRBS record ...")
     summary["identify_arx"] = run_identify(
         [csv["prbs"]], structure="arx", order="4,4,1", validation=None, split=0.7,
         inputs=["command_V"], outputs=["stroke_m"], integrator=False, mapping=None, free=None,
         params_file=None, out=models / "arx.json", force=force, decimate=10)
+    say("identifying the grey-box physical parameters from the step and PRBS records ...")
     summary["identify_greybox"] = run_identify(
         [csv["step"], csv["prbs"]], structure="greybox", order=None, validation=None, split=0.7,
         inputs=["command_V"], outputs=["stroke_m"], integrator=False, mapping=None,
         free="extend,retract,capacity,viscous_friction,coulomb_friction", params_file=None,
         out=models / "plant_greybox.json", force=force)
     model_file = str(models / "plant_greybox.json")
+    say("designing every controller from the grey-box model and verifying it on the plant ...")
     summary["design"] = run_design("all", model=model_file, params_file=None, sample_time_s=None,
-                                   out=out_dir / "design", force=force)
+                                   out=out_dir / "design", force=force, progress=say)
+    say("robustness report: PI, PID, LQR, MPC over the study and 10 Monte-Carlo draws ...")
     summary["report"] = run_report(study_file=None, spec_file=None, controllers=["pi", "pid", "lqr", "mpc"],
                                    model=model_file, params_file=None, workdir=None, scheduler=None,
                                    workers=None, montecarlo=10, out=out_dir / "report", force=force)
@@ -72,4 +95,5 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False) -> 
              f"({'specification passed' if summary['report']['passed'] else 'specification failed'})",
              "", texts["design"]]
     summary["text"] = "\n".join(lines)
+    say("done")
     return summary

@@ -150,7 +150,7 @@ def controller_margins(controller, dm: DesignModel) -> dict | None:
         return None
     try:
         return _jsonable(loop_margins(loop).to_dict())
-    except Exception as exc:  # noqa: BLE001 - margins are a report, not a reason to fail
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:   # a report, not a failure
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 

@@ -84,17 +84,25 @@ __all__ = ["MPC", "KalmanSettings", "MoveLimits", "plant_move_limits",
 
 SOLVERS = ("active-set", "osqp-direct", "cvxpy")
 #: Settings of the direct OSQP path (any can be overridden with ``solver_settings``).
-OSQP_SETTINGS = {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000, "polishing": True,
-                 "polish_refine_iter": 5, "verbose": False, "check_termination": 5}
+# Read-only: they are the defaults of every MPC built later (a solver's options pass through to
+# it by name, so a mapping, not a dataclass).
+OSQP_SETTINGS = MappingProxyType({"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000,
+                                  "polishing": True, "polish_refine_iter": 5, "verbose": False,
+                                  "check_termination": 5})
 #: Settings of the cvxpy path: solver and its options.
-CVXPY_SETTINGS = {"solver": "CLARABEL", "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
-                  "tol_feas": 1e-10}
+CVXPY_SETTINGS = MappingProxyType({"solver": "CLARABEL", "tol_gap_abs": 1e-10,
+                                   "tol_gap_rel": 1e-10, "tol_feas": 1e-10})
 #: Settings of the dense dual active-set path.
-ACTIVE_SET_SETTINGS = {"max_iter": 200}
+ACTIVE_SET_SETTINGS = MappingProxyType({"max_iter": 200})
 _LOOKAHEAD_STRIDE = 5    # stroke rows of the look-ahead: every 5th sample
 _OSQP_STATUS = {1: "solved", 2: "solved_inaccurate"}
 _ACTIVE_SET_STATUS = {0: "solved", 1: "primal infeasible", 2: "maximum iterations reached"}
 _CVXPY_STATUS = {"optimal": "solved", "optimal_inaccurate": "solved_inaccurate"}
+
+
+def _cvxpy_solver_error() -> type[Exception]:
+    import cvxpy        # imported only on the solver="cvxpy" path, which has built a problem
+    return cvxpy.error.SolverError
 
 
 @dataclass(frozen=True)
@@ -327,7 +335,7 @@ class MPC(Controller):
         given = dict(solver_settings or {})
         if solver == "cvxpy" and given.get("solver", "CLARABEL") != "CLARABEL":
             base = {}                      # another cvxpy solver: only the options given
-        self.solver_settings = {**base, **given}
+        self.solver_settings = MappingProxyType({**base, **given})
         self.design_source = design_model.source
         self.design_model = design_model
         self._build(design_model)
@@ -579,11 +587,9 @@ class MPC(Controller):
             return "unconstrained", plan
         q = self._q_qp
         d = self._dense
-        try:
-            code = solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, l, u,
-                                         int(self.solver_settings["max_iter"]), self._x_out)
-        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
-            return f"error: {type(exc).__name__}: {exc}", None
+        # The compiled active set reports its own failures by code; an exception is a bug.
+        code = solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, l, u,
+                                     int(self.solver_settings["max_iter"]), self._x_out)
         if code != 0:
             return _ACTIVE_SET_STATUS[code], None
         return "solved", self._x_out[:self.horizon] + us
@@ -596,7 +602,7 @@ class MPC(Controller):
         try:
             self._osqp.update(q=q, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30))
             res = self._osqp.solve(raise_error=False)
-        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
+        except (osqp.OSQPException, ValueError) as exc:   # the solver's own errors fall back, logged
             return f"error: {type(exc).__name__}: {exc}", None
         status = _OSQP_STATUS.get(res.info.status_val, str(res.info.status))
         if status not in ("solved", "solved_inaccurate") or not np.all(np.isfinite(res.x)):
@@ -616,7 +622,7 @@ class MPC(Controller):
         solver = opts.pop("solver")
         try:
             prob.solve(solver=solver, warm_start=self.warm_start, **opts)
-        except Exception as exc:  # noqa: BLE001 -- any solver failure falls back, logged
+        except _cvxpy_solver_error() as exc:    # the solver's own errors fall back, logged
             return f"error: {type(exc).__name__}: {exc}", None
         status = _CVXPY_STATUS.get(prob.status, str(prob.status))
         if status not in ("solved", "solved_inaccurate") or uvar.value is None:

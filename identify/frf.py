@@ -127,13 +127,6 @@ class FrequencyResponse:
                                  self.n_averages, self.dt_s, (self.input_names[input],),
                                  (self.output_names[output],), self.method, self.periodic)
 
-    def select(self, f_min_Hz: float = 0.0, f_max_Hz: float = math.inf) -> "FrequencyResponse":
-        """The lines in ``[f_min_Hz, f_max_Hz]``."""
-        keep = (self.frequencies_Hz >= f_min_Hz) & (self.frequencies_Hz <= f_max_Hz)
-        return FrequencyResponse(self.frequencies_Hz[keep], self.H[keep], self.coherence[keep],
-                                 self.variance[keep], self.n_averages, self.dt_s,
-                                 self.input_names, self.output_names, self.method, self.periodic)
-
     def to_frd(self) -> control.FrequencyResponseData:
         """python-control FRD (responses [output, input, frequency], omega in rad/s)."""
         resp = self.H if self.is_siso else np.moveaxis(self.H, 0, -1)

@@ -30,7 +30,7 @@ import numpy as np
 
 from .experiment import Experiment, IdentificationError
 
-__all__ = ["LinearModel", "innovations_from_ss", "zoh_with_delay", "inverse_zoh", "continuous_equivalent"]
+__all__ = ["LinearModel", "innovations_from_ss", "zoh_with_delay", "inverse_zoh"]
 
 
 def _ro(a) -> np.ndarray | None:
@@ -102,16 +102,6 @@ def inverse_zoh(a_d, b_d, ts: float) -> tuple[np.ndarray, np.ndarray]:
     big = np.block([[ad, bd], [np.zeros((m, n)), np.eye(m)]])
     log = np.real(logm(big)) / ts
     return log[:n, :n], log[:n, n:]
-
-
-def continuous_equivalent(model: "LinearModel") -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of a model in continuous time: its own system, or a discrete one's ZOH
-    equivalent (:func:`inverse_zoh`); without a continuous model's input delay."""
-    sys = control.ss(model.sys)
-    if model.is_continuous:
-        return tuple(np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
-    a, b = inverse_zoh(sys.A, sys.B, float(sys.dt))
-    return a, b, np.asarray(sys.C, float), np.asarray(sys.D, float)
 
 
 def innovations_from_ss(sys: control.StateSpace, dt_s: float, delay_s: float = 0.0) -> tuple[np.ndarray, ...]:

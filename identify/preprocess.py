@@ -33,7 +33,7 @@ from scipy.stats import norm
 
 from tlw.identify.experiment import Experiment, IdentificationError
 
-__all__ = ["detrend", "lowpass", "decimate", "trim", "split_many", "derivative",
+__all__ = ["detrend", "lowpass", "decimate", "trim", "derivative",
            "with_derivatives", "savgol_window", "savgol_noise_gain", "savgol_relative_bias",
            "DelayEstimate", "estimate_input_delay", "DEFAULT_WINDOW_S"]
 
@@ -205,12 +205,6 @@ def trim(exp: Experiment, start_s: float = 0.0, stop_s: float | None = None) -> 
     step = {"step": "trim", "start_s": start, "stop_s": None if stop_s is None else float(stop_s),
             "first_sample": k0, "stop_sample": k1}
     return _recorded(exp.window(k0, k1), step)
-
-
-def split_many(exps: Sequence[Experiment], at: float | int) -> tuple[list[Experiment], list[Experiment]]:
-    """:meth:`Experiment.split` of each experiment: (estimation parts, validation parts)."""
-    parts = [e.split(at) for e in exps]
-    return [p[0] for p in parts], [p[1] for p in parts]
 
 
 # ---------------------------------------------------------------- derivatives

@@ -33,7 +33,7 @@ from .layout import (P_A1, P_A2, P_BETA, P_C1, P_C2, P_CAP_MODEL, P_DP_TRANSITIO
                      P_R_OPEN3, P_R_OPEN4, P_R_P1, P_R_P2, P_S_MAX, P_S_MIN, P_U_DEAD, P_U_MAX,
                      P_V_DEAD1, P_V_DEAD2)
 
-__all__ = ["reg_root", "reg_root_slope", "spool_target", "edge_flow", "port_pressure",
+__all__ = ["reg_root", "spool_target", "edge_flow", "port_pressure",
            "valve_flows", "chamber_capacities", "cavitation_factor"]
 
 _NEWTON_ITERATIONS = 60
@@ -51,12 +51,6 @@ def _root_and_slope(dp, dp_t):
     s = dp * dp + dp_t * dp_t
     r4 = math.sqrt(math.sqrt(s))
     return dp / r4, (0.5 * dp * dp + dp_t * dp_t) / (s * r4)
-
-
-@njit(cache=True)
-def reg_root_slope(dp, dp_t):
-    """d reg_root / d dp = (dp^2/2 + dp_t^2) / (dp^2 + dp_t^2)^(5/4) [Pa^(-1/2)]."""
-    return _root_and_slope(dp, dp_t)[1]
 
 
 @njit(cache=True)

@@ -12,6 +12,7 @@ from M periods with M - 1 degrees of freedom; a Welch FRF is the response smooth
 window's spectral kernel. The systems and settings are made up for the tests.
 """
 
+import dataclasses
 import warnings
 
 import control
@@ -100,7 +101,10 @@ def _welch_frfs(zeta, seeds):
         u = rng.standard_normal(6 * PERIOD)
         y = scipy.signal.lfilter(num, den, u)
         y = y + 0.05 * np.std(y) * rng.standard_normal(y.size)
-        yield estimate_frf(Experiment.from_arrays(u, y, DT), segment=PERIOD).select(0.4, 20.0)
+        frf = estimate_frf(Experiment.from_arrays(u, y, DT), segment=PERIOD)
+        keep = (frf.frequencies_Hz >= 0.4) & (frf.frequencies_Hz <= 20.0)
+        yield dataclasses.replace(frf, frequencies_Hz=frf.frequencies_Hz[keep], H=frf.H[keep],
+                                  coherence=frf.coherence[keep], variance=frf.variance[keep])
 
 
 def test_welch_leakage_is_predicted_and_compensated():

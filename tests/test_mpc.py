@@ -275,23 +275,42 @@ def test_iteration_limit_falls_back_and_is_logged():
 
 
 def test_failed_solve_applies_the_shifted_plan(monkeypatch):
-    """The solver raises from the first constrained sample on: the next inputs are those of the
-    last good plan, one per sample, then the unconstrained LQ input clipped to the limits."""
+    """The solver fails (its iteration bound) from the first constrained sample on: the next
+    inputs are those of the last good plan, one per sample, then the unconstrained LQ input
+    clipped to the limits."""
     ctrl = MPC(DM, dead_zone=False)
     _run(ctrl, _step_at(2, Y0, Y0 + 0.001), 8)        # a few good (unconstrained) samples
     plan = ctrl._plan.copy()
     assert np.abs(np.diff(plan)).max() > 1e-3         # a plan whose entries differ
 
-    def broken(*args):
-        raise RuntimeError("solver down")
-    monkeypatch.setattr(mpc_module, "solve_dual_active_set", broken)
+    monkeypatch.setattr(mpc_module, "solve_dual_active_set", lambda *args: 2)
     monkeypatch.setattr(ctrl, "unconstrained_shortcut", False)
     y = np.array([Y0, 0.0, 0.0])
     u = [ctrl.step(Y0, y) for _ in range(ctrl.horizon + 2)]
     assert np.array_equal(u[:ctrl.horizon - 1], plan[1:])
-    assert ctrl.status_log_[-1] == "fallback (error: RuntimeError: solver down): clipped LQ"
-    assert ctrl.status_log_[8] == "fallback (error: RuntimeError: solver down): shifted plan"
+    assert ctrl.status_log_[-1] == "fallback (maximum iterations reached): clipped LQ"
+    assert ctrl.status_log_[8] == "fallback (maximum iterations reached): shifted plan"
     assert ctrl.fallbacks_ == ctrl.horizon + 2
+
+
+def test_a_programming_error_in_the_solver_is_not_a_fallback(monkeypatch):
+    """Only the solvers' own failures fall back; a bug surfaces."""
+    ctrl = MPC(DM, dead_zone=False)
+
+    def broken(*args):
+        raise TypeError("a bug")
+    monkeypatch.setattr(mpc_module, "solve_dual_active_set", broken)
+    monkeypatch.setattr(ctrl, "unconstrained_shortcut", False)
+    with pytest.raises(TypeError, match="a bug"):
+        ctrl.step(Y0 + 0.001, np.array([Y0, 0.0, 0.0]))
+
+
+def test_solver_settings_are_read_only():
+    ctrl = MPC(DM, dead_zone=False)
+    with pytest.raises(TypeError):
+        ctrl.solver_settings["max_iter"] = 1
+    with pytest.raises(TypeError):
+        mpc_module.ACTIVE_SET_SETTINGS["max_iter"] = 1
 
 
 # ----------------------------------------------------------------- nonlinear plant, settings

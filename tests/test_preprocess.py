@@ -13,7 +13,7 @@ from scipy.signal import savgol_coeffs
 from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.preprocess import (DEFAULT_WINDOW_S, decimate, derivative, detrend,
                                      estimate_input_delay, lowpass, savgol_noise_gain,
-                                     savgol_relative_bias, savgol_window, split_many, trim,
+                                     savgol_relative_bias, savgol_window, trim,
                                      with_derivatives)
 
 FS = 1000.0
@@ -258,7 +258,7 @@ def test_trim_drops_the_start_and_moves_t0():
     tr = trim(e, 0.0105, 0.05)
     assert tr.n_samples == 39 and tr.u[0, 0] == 11.0 and tr.t0_s == pytest.approx(1.011)
     assert trim(e, 0.01).n_samples == 90
-    ests, vals = split_many([e, tr], 0.5)
+    ests, vals = zip(*(x.split(0.5) for x in (e, tr)))
     assert [x.n_samples for x in ests] == [50, 20] and [x.n_samples for x in vals] == [50, 19]
 
 
