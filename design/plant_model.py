@@ -25,6 +25,7 @@ from tlw.identify.modelfile import GreyBoxModel, load_model
 from tlw.identify.experiment import IdentificationError
 from tlw.identify.models import LinearModel, inverse_zoh, zoh_with_delay
 from tlw.plant.linearise import linearise
+from tlw.plant.frozen_systems import read_only_system
 from tlw.plant.params import PlantParams
 
 from .base import DesignError
@@ -49,6 +50,11 @@ class DesignModel:
     #: "identified" (a linear model from stand data, its states of unknown meaning, its gain
     #: known to the identification's accuracy): designs keep more reserve from the latter.
     kind: str = "plant"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sys_c", read_only_system(self.sys_c))
+        object.__setattr__(self, "sys_d", read_only_system(self.sys_d))
+        object.__setattr__(self, "notes", tuple(self.notes))
 
     @property
     def command_limit_V(self) -> float:

@@ -28,6 +28,8 @@ from typing import Any, Mapping
 import control
 import numpy as np
 
+from tlw.plant.frozen_systems import read_only_system
+
 from .experiment import Experiment, IdentificationError
 
 __all__ = ["LinearModel", "innovations_from_ss", "zoh_with_delay", "inverse_zoh"]
@@ -149,6 +151,7 @@ class LinearModel:
         for name in ("K", "parameters", "covariance", "noise_variance"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
         object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+        object.__setattr__(self, "sys", read_only_system(self.sys))
         object.__setattr__(self, "input_names", tuple(self.input_names))
         object.__setattr__(self, "output_names", tuple(self.output_names))
 

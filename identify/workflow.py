@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -57,11 +58,25 @@ class IdentificationReport:
     """The fitted model, its validation figures and the experiments behind them."""
 
     model: Any
-    figures: dict
+    figures: Mapping[str, Any]
     estimation: tuple[Experiment, ...]
     validation: tuple[Experiment, ...]
-    comparisons: dict = field(default_factory=dict)
-    residual_tests: dict = field(default_factory=dict)
+    comparisons: Mapping[str, Any] = field(default_factory=dict)
+    residual_tests: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # Read-only all the way down (dicts as mapping proxies, lists as tuples): the figures
+        # are what the model file records, and nothing may change them afterwards.
+        for name in ("figures", "comparisons", "residual_tests"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+
+
+def _frozen(value):
+    if isinstance(value, Mapping):
+        return MappingProxyType({k: _frozen(v) for k, v in value.items()})
+    if isinstance(value, list | tuple):
+        return tuple(_frozen(v) for v in value)
+    return value
 
 
 def _center(exps: Sequence[Experiment], offsets_u: np.ndarray, offsets_y: np.ndarray) -> list[Experiment]:

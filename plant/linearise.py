@@ -20,6 +20,7 @@ import control
 import numpy as np
 
 from .errors import ParameterError
+from .frozen_systems import read_only_system
 from .layout import N_STATES, STATE_NAMES, pack
 from .model import rhs_opening
 from .operating import OperatingPoint, steady_state
@@ -44,6 +45,11 @@ class LinearModel:
     tf: control.TransferFunction
     operating_point: OperatingPoint
     state_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ss", read_only_system(self.ss))
+        object.__setattr__(self, "tf", read_only_system(self.tf))
+        object.__setattr__(self, "state_names", tuple(self.state_names))
 
 
 def _jacobian(y0, target, pv, n):

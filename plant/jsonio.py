@@ -1,0 +1,55 @@
+"""One JSON encoding for everything tlw writes: files, ``--json`` output and summaries.
+
+- Mappings become objects and sequences (lists, tuples, numpy arrays) arrays, all the way
+  down; numpy scalars become numbers; paths become strings.
+- A number that is not finite (NaN, +-inf) is written as ``null``: the JSON standard has no
+  such numbers, and every JSON reader takes ``null``. A figure that is null has no finite
+  value: a margin without a crossover, a settling time of a run that did not settle.
+- ``tlw_version`` (and the seed, where one was used) head every top-level object, so a file
+  says what wrote it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import PurePath
+from typing import Any
+
+import numpy as np
+
+__all__ = ["jsonable", "dumps"]
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` as plain JSON types (dict, list, str, int, float, bool, None)."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        value = float(obj)
+        return value if math.isfinite(value) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [jsonable(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
+    if isinstance(obj, PurePath):
+        return str(obj)
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def dumps(obj: Any, *, seed: int | None = None, indent: int | None = None) -> str:
+    """The JSON text of ``obj``; a top-level mapping is headed by ``tlw_version`` (and
+    ``seed`` when given)."""
+    data = jsonable(obj)
+    if isinstance(data, dict):
+        from tlw import __version__
+        head = {"tlw_version": __version__}
+        if seed is not None:
+            head["seed"] = int(seed)
+        data = {**head, **{k: v for k, v in data.items() if k not in head}}
+    return json.dumps(data, indent=indent, allow_nan=False)
