@@ -757,7 +757,7 @@ class DampedDeadBeat(Controller):
     def _regulator(self):
         """(A, B, C, D) of the damping loop alone, measured channels (stroke, p1, p2) -> command,
         states (x(k|k-1), x_i); and the pieces the full law adds."""
-        A, B, C = self.A, self.B, self.C
+        A, B = self.A, self.B
         n = A.shape[0]
         cm, m = self.kalman.C, self.kalman.M
         k, ki = self.gains.state_gain.reshape(1, n), float(self.gains.integral_gain)

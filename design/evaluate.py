@@ -352,7 +352,6 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
         if deadbeat_matched is not None:
             period, frame = deadbeat_matched
             comparisons[f"slowed to the PI's rise time ({1e3 * period:.0f} ms period)"] = frame
-        pi_frame, pi_nom = ev["pi"].mass_sweep, ev["pi"].nominal_metrics
         verdicts, evidence = [], {"pi": {"relative_spread": sweep["pi"], "failed_runs": failed["pi"]}}
         for label, frame in comparisons.items():
             nominal = frame.loc[(frame["mass_factor"] - 1.0).abs().idxmin()]

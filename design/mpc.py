@@ -76,6 +76,7 @@ from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matr
                                cvxpy_problem, dense_qp, kalman_gain, prediction_model,
                                solve_dual_active_set, target_map)
 from tlw.design.plant_model import DesignModel
+from tlw.plant.validate import positive
 
 __all__ = ["MPC", "KalmanSettings", "MoveLimits", "plant_move_limits",
            "valve_rate_limit_V_per_sample", "OwnMargins", "own_margins", "margin_tuned",
@@ -137,11 +138,7 @@ class KalmanSettings:
 
 
 def _positive(name: str, value: float, *, zero_ok: bool = True) -> float:
-    v = float(value)
-    if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
-        raise DesignError(f"{name}: expected a {'non-negative' if zero_ok else 'positive'} "
-                          f"finite number, got {value}")
-    return v
+    return positive(name, value, error=DesignError, zero_ok=zero_ok)
 
 
 class MPC(Controller):

@@ -25,6 +25,7 @@ import control
 import numpy as np
 
 from tlw.design.base import Controller, DeadZoneCompensation, DesignError, saturate
+from tlw.plant.validate import finite_or_none
 
 __all__ = ["PID", "PI"]
 
@@ -256,7 +257,7 @@ class PID(Controller):
     def describe(self) -> dict[str, Any]:
         d = super().describe()
         d.update(controller="pi" if self.kd == 0 else "pid", kp=self.kp, ki=self.ki, kd=self.kd,
-                 integral_time_s=_finite(self.integral_time_s), derivative_time_s=_finite(self.derivative_time_s),
+                 integral_time_s=finite_or_none(self.integral_time_s), derivative_time_s=finite_or_none(self.derivative_time_s),
                  derivative_filter_time_s=self.derivative_filter_time_s,
                  setpoint_weight_b=self.setpoint_weight_b, setpoint_weight_c=self.setpoint_weight_c,
                  anti_windup=self.anti_windup, tracking_time_s=self.tracking_time_s,
@@ -275,7 +276,3 @@ def PI(kp: float, ki: float, **kwargs: Any) -> PID:  # noqa: N802 (reads as the 
 
 
 # ------------------------------------------------------------------ margins
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None

@@ -50,6 +50,7 @@ from scipy.optimize import brentq, minimize_scalar
 from tlw.design.base import DeadZoneCompensation, DesignError
 from tlw.design.pid import PID
 from tlw.design.plant_model import DesignModel
+from tlw.plant.validate import finite_or_none
 
 __all__ = ["CROSSOVER_RULES", "PIDTuning", "tune_pid"]
 
@@ -58,10 +59,6 @@ _TI_TD_RATIOS = (2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 25.0, 50.0, 100.0)
 
 #: Rules choosing the crossover when none (and no bandwidth) is requested: see the module docstring.
 CROSSOVER_RULES = ("max-integral", "fastest")
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
 
 
 @dataclass(frozen=True)
@@ -87,7 +84,7 @@ class PIDTuning:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
         for k, v in d.items():
             if isinstance(v, float):
-                d[k] = _finite(v)
+                d[k] = finite_or_none(v)
         d["closed_loop_poles"] = [[p.real, p.imag] for p in self.closed_loop_poles]
         return d
 

@@ -103,6 +103,7 @@ from tlw.plant.layout import pack
 from tlw.plant.linearise import linearise
 from tlw.plant.mechanics import stroke_geometry
 from tlw.plant.operating import steady_state
+from tlw.plant.validate import positive
 
 __all__ = ["PHASES", "SequenceController", "default_sequence", "braking_deceleration",
            "pressure_feedback_gain", "plot_sequence_transient"]
@@ -112,20 +113,12 @@ PHASES = ("traverse", "brake", "fine")
 _TRAVERSE, _BRAKE, _FINE = PHASES
 
 
-def _number(name: str, value, *, positive: bool) -> float:
-    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.number)) and math.isfinite(value)
-    if not ok or not (value > 0 if positive else value >= 0):
-        raise DesignError(f"{name}: expected a {'positive' if positive else 'non-negative'} "
-                          f"finite number, got {value!r}")
-    return float(value)
-
-
 def _positive(name: str, value) -> float:
-    return _number(name, value, positive=True)
+    return positive(name, value, error=DesignError)
 
 
 def _non_negative(name: str, value) -> float:
-    return _number(name, value, positive=False)
+    return positive(name, value, error=DesignError, zero_ok=True)
 
 
 class SequenceController(Controller):

@@ -30,7 +30,6 @@ ordered by time.
 
 from __future__ import annotations
 
-import math
 import numbers
 
 import numpy as np
@@ -40,6 +39,7 @@ from matplotlib.figure import Figure
 from .errors import ParameterError
 from .kinematics import solve_kinematics
 from .params import Geometry
+from .validate import positive
 
 __all__ = ["FIG3_COLUMNS", "fig3_stroke_rate_m_per_s", "fig3_traverse_time_s", "fig3_table",
            "plot_fig3"]
@@ -48,22 +48,13 @@ FIG3_COLUMNS = ("time_s", "stroke_m", "alpha1_rad", "alpha1_deg", "r_D_m", "v_D_
                 "a_D_m_per_s2")
 
 
-def _positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ParameterError(f"{name}: expected a number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ParameterError(f"{name}: expected a positive finite number, got {value!r}")
-    return value
-
-
 def fig3_stroke_rate_m_per_s(flow_m3_per_s: float = 0.33e-3, area_m2: float = 1.14e-3) -> float:
     """Piston speed for lifting, eq 4: ``S' = Q_1 / A_1`` [m/s].
 
     >>> round(fig3_stroke_rate_m_per_s(), 4)
     0.2895
     """
-    return _positive("flow_m3_per_s", flow_m3_per_s) / _positive("area_m2", area_m2)
+    return positive("flow_m3_per_s", flow_m3_per_s) / positive("area_m2", area_m2)
 
 
 def fig3_traverse_time_s(geometry: Geometry, flow_m3_per_s: float = 0.33e-3,

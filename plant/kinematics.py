@@ -54,11 +54,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import ParameterError
 from .params import Geometry
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["KinematicState", "StrokeRatios", "solve_kinematics", "stroke_ratios",
            "stroke_limits"]

@@ -32,6 +32,7 @@ import numpy as np
 
 from .errors import ParameterError, SignalError
 from .params import Stand
+from .validate import finite_array, positive
 
 __all__ = ["quantise", "quantise_command", "MeasurementChain", "PASS_THROUGH", "POSITIONS",
            "PRESSURE_SUFFIX", "FORCE"]
@@ -46,24 +47,6 @@ PRESSURE_SUFFIX = "_Pa"
 FORCE = "force_N"
 
 _ENCODER_STREAM = "position encoder"  # the noise stream the position channels share
-
-
-def _positive(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(float(value)) and float(value) > 0):
-        raise ParameterError(f"{name}: expected a positive finite number, got {value!r}")
-    return float(value)
-
-
-def _finite_array(name: str, x: Any) -> np.ndarray:
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise SignalError(f"{name}: expected an array of numbers, got {type(x).__name__}") from None
-    if not np.all(np.isfinite(a)):
-        raise SignalError(f"{name}: expected finite values, got {int(np.sum(~np.isfinite(a)))} "
-                          f"NaN/inf of {a.size}")
-    return a
 
 
 def quantise(x: Any, quantum: float) -> np.ndarray:
@@ -84,8 +67,8 @@ def quantise(x: Any, quantum: float) -> np.ndarray:
     >>> quantise(np.array([0.24e-6, 0.26e-6, -1.1e-6]), 0.5e-6)
     array([ 0.e+00,  5.e-07, -1.e-06])
     """
-    q = _positive("quantum", quantum)
-    return _short_decimals(q * np.round(_finite_array("x", x) / q), q)
+    q = positive("quantum", quantum)
+    return _short_decimals(q * np.round(finite_array("x", x, error=SignalError) / q), q)
 
 
 def _short_decimals(values: np.ndarray, quantum: float) -> np.ndarray:
@@ -124,12 +107,12 @@ def quantise_command(u_V: Any, quantum_V: float, command_max_V: float) -> np.nda
     >>> quantise_command([-11.0, 0.01, 11.0], quantum_V=0.25, command_max_V=10.0).tolist()
     [-10.0, 0.0, 10.0]
     """
-    q = _positive("quantum_V", quantum_V)
-    cmax = _positive("command_max_V", command_max_V)
+    q = positive("quantum_V", quantum_V)
+    cmax = positive("command_max_V", command_max_V)
     if not q < cmax:
         raise ParameterError(f"quantum_V: expected below command_max_V = {cmax} V, got {q} V")
     k_max = math.floor(cmax / q * (1 + 1e-12))
-    return _short_decimals(q * np.clip(np.round(_finite_array("u_V", u_V) / q), -k_max, k_max), q)
+    return _short_decimals(q * np.clip(np.round(finite_array("u_V", u_V, error=SignalError) / q), -k_max, k_max), q)
 
 
 def _stream(seed: int, name: str) -> np.random.Generator:
@@ -184,7 +167,7 @@ class MeasurementChain:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position_quantum_m",
-                           _positive("position_quantum_m", self.position_quantum_m))
+                           positive("position_quantum_m", self.position_quantum_m))
         for name in ("position_noise_m", "pressure_noise_Pa", "force_noise_N"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(
@@ -195,7 +178,7 @@ class MeasurementChain:
             object.__setattr__(self, name, float(value))
         for name in ("pressure_quantum_Pa", "force_quantum_N"):
             if getattr(self, name) is not None:
-                object.__setattr__(self, name, _positive(name, getattr(self, name)))
+                object.__setattr__(self, name, positive(name, getattr(self, name)))
 
     @classmethod
     def from_stand(cls, stand: Stand) -> "MeasurementChain":
@@ -248,7 +231,7 @@ class MeasurementChain:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise SignalError(f"seed: expected a non-negative integer, got {seed!r}")
         plan = {name: self._sigma(name) for name in channels}
-        arrays = {name: _finite_array(name, x) for name, x in channels.items()}
+        arrays = {name: finite_array(name, x, error=SignalError) for name, x in channels.items()}
         n = None
         for name, a in arrays.items():
             if a.ndim != 1 or (n is not None and a.shape[0] != n):
