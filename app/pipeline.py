@@ -56,7 +56,7 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False, pro
         summary["experiments"].append(write_experiment(
             params, signal, EXPERIMENT_DURATION_S, stand / f"{signal}.csv", seed=seed, force=force))
     g = params.geometry
-    mid = 0.5 * (g.stroke_min_m + g.stroke_max_m)
+    mid = g.mid_stroke_m
     lm = linearise(params, mid, 1.0)
     summary["linearised_at"] = {"stroke_m": mid, "command_V": 1.0,
                                 "poles": [[float(p.real), float(p.imag)] for p in lm.ss.poles()]}

@@ -6,7 +6,6 @@ and :mod:`tlw.design.fastloop`, compiled) share them, so both paths record the s
 from __future__ import annotations
 
 import math
-import zlib
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, Mapping
@@ -19,22 +18,19 @@ from tlw.design.base import MEASURED, DesignError
 from tlw.design.metrics import StepMetrics, step_metrics
 from tlw.design.stepplots import plot_closed_loop
 from tlw.plant.layout import STATE_NAMES
+from tlw.plant.measurement import ENCODER_STREAM, noise_stream
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
 from tlw.plant.standdata import StandData
 
 __all__ = ["Scenario", "ClosedLoopResult", "SettleRule", "SETTLE_RULE", "stop_reason",
            "sustained_oscillation", "RunSetup", "run_setup",
-           "noise_stream", "mid_stroke", "first_index", "readonly"]
+           "first_index", "readonly"]
 
 def readonly(a) -> np.ndarray:
     a = np.array(a)
     a.setflags(write=False)
     return a
-
-
-def mid_stroke(params: PlantParams) -> float:
-    return 0.5 * (params.geometry.stroke_min_m + params.geometry.stroke_max_m)
 
 
 def first_index(t_s: float, dt: float) -> int:
@@ -252,16 +248,6 @@ class ClosedLoopResult:
         return plot_closed_loop([self], [label] if label is not None else None)
 
 
-def noise_stream(seed: int, name: str, n: int, sigma: float) -> np.ndarray:
-    """sigma * the noise of one channel, drawn as MeasurementChain does (a child of
-    SeedSequence(seed) keyed by the CRC-32 of the stream name)."""
-    if sigma == 0.0:
-        return np.zeros(n)
-    key = zlib.crc32(name.encode("utf-8"))
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
-    return sigma * rng.standard_normal(n)
-
-
 @dataclass(frozen=True)
 class SettleRule:
     """When a run with ``Scenario.until_settled`` stops: every ``check_every_s`` the last
@@ -370,7 +356,7 @@ class RunSetup:
 def run_setup(controller, params: PlantParams, scenario: Scenario) -> RunSetup:
     """The :class:`RunSetup` of a run: the one place the runners' inputs are derived."""
     dt = controller.sample_time_s
-    s0 = mid_stroke(params) if scenario.initial_stroke_m is None else scenario.initial_stroke_m
+    s0 = params.geometry.mid_stroke_m if scenario.initial_stroke_m is None else scenario.initial_stroke_m
     r = np.ascontiguousarray(scenario.reference(dt, s0), dtype=float)
     n = r.size
     st = params.stand
@@ -379,7 +365,7 @@ def run_setup(controller, params: PlantParams, scenario: Scenario) -> RunSetup:
     q_dac = st.command_quantum_V if scenario.command_dac else 0.0
     return RunSetup(
         dt, s0, r, steady_state(params, s0, 0.0),
-        noise_stream(seed, "position encoder", n, st.position_noise_m if on else 0.0),
+        noise_stream(seed, ENCODER_STREAM, n, st.position_noise_m if on else 0.0),
         noise_stream(seed, "pressure_1_Pa", n, st.pressure_noise_Pa if on else 0.0),
         noise_stream(seed, "pressure_2_Pa", n, st.pressure_noise_Pa if on else 0.0),
         st.position_quantum_m if scenario.quantise else 0.0,

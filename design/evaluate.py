@@ -123,7 +123,7 @@ def gating_failures(pv: PlantVerification, params) -> tuple[list[str], list[str]
     risk to state, not a verdict.
     """
     g = params.geometry
-    mid = 0.5 * (g.stroke_min_m + g.stroke_max_m)
+    mid = g.mid_stroke_m
     hard, soft = [], []
     for p in pv.plant_points:
         nominal = (p.command_V == 0.0 and p.mass_factor == 1.0 and abs(p.stroke_m - mid) < 1e-9)

@@ -83,7 +83,7 @@ def design_model_from_plant(params: PlantParams, *, sample_time_s: float | None 
                             stroke_m: float | None = None) -> DesignModel:
     """The plant linearised at the holding point (see the module docstring)."""
     g = params.geometry
-    stroke = 0.5 * (g.stroke_min_m + g.stroke_max_m) if stroke_m is None else stroke_m
+    stroke = g.mid_stroke_m if stroke_m is None else stroke_m
     ts = 1.0 / params.stand.sample_rate_Hz if sample_time_s is None else sample_time_s
     lin = linearise(params.replace("cylinder", coulomb_friction_N=0.0), stroke, 0.0,
                     dead_zone="compensated")
@@ -110,7 +110,7 @@ def design_model_from_file(path: str | Path, params: PlantParams, *,
     settings = model.settings
     g = params.geometry
     op = settings.get("operating_point") or {}
-    stroke = float(op.get("stroke_m", 0.5 * (g.stroke_min_m + g.stroke_max_m)))
+    stroke = float(op.get("stroke_m", g.mid_stroke_m))
     notes = []
     if op:
         notes.append(f"operating point from the model: stroke {stroke:.4g} m, command bias "

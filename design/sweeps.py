@@ -12,7 +12,6 @@ import numpy as np
 
 from tlw.design.base import Controller, DesignError
 from tlw.design.metrics import sensitivity_table
-from tlw.design.closed_loop import mid_stroke
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.plant.kinematics import stroke_ratios
 from tlw.plant.params import PlantParams
@@ -24,7 +23,7 @@ def inflated_mass_kg(params: PlantParams, stroke_m: float | None = None) -> floa
     """The mass on the stroke coordinate, M = m_piston + (I_link + m_D l_CD^2) k3^2 [kg], with
     k3 = 1 / (l_BC sin phi) (:func:`tlw.plant.kinematics.stroke_ratios`) at ``stroke_m``
     (default mid-stroke)."""
-    s = mid_stroke(params) if stroke_m is None else float(stroke_m)
+    s = params.geometry.mid_stroke_m if stroke_m is None else float(stroke_m)
     k3 = float(stroke_ratios(params.geometry, s).k3)
     inertia = params.link.inertia_kg_m2 + params.load.payload_kg * params.geometry.l_cd_m ** 2
     return params.cylinder.piston_mass_kg + inertia * k3 * k3
@@ -43,7 +42,7 @@ def load_mass_variants(params: PlantParams, factors=np.linspace(0.5, 2.0, 11), *
     :class:`DesignError` if ``f M`` is not above the piston mass.
     """
     m0 = inflated_mass_kg(params, stroke_m)
-    s = mid_stroke(params) if stroke_m is None else float(stroke_m)
+    s = params.geometry.mid_stroke_m if stroke_m is None else float(stroke_m)
     k3 = float(stroke_ratios(params.geometry, s).k3)
     l_cd = params.geometry.l_cd_m
     piston, link = params.cylinder.piston_mass_kg, params.link.inertia_kg_m2

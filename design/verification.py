@@ -127,7 +127,7 @@ def default_operating_points(params: PlantParams, *, strokes_m: Sequence[float] 
     if not (math.isfinite(moving_command_V) and moving_command_V > 0):
         raise DesignError(f"moving_command_V: expected a positive command, got {moving_command_V}")
     g = params.geometry
-    mid = 0.5 * (g.stroke_min_m + g.stroke_max_m)
+    mid = g.mid_stroke_m
     for s in strokes_m:
         if not g.stroke_min_m < s < g.stroke_max_m:
             raise DesignError(f"strokes_m: expected strokes inside ({g.stroke_min_m}, "

@@ -110,7 +110,7 @@ def resolve_free(names, params0: PlantParams) -> tuple[FreeParameter, ...]:
         values = [float(getattr(getattr(params0, sec), key)) for sec, key, _ in fields]
         if name == "equivalent_mass":
             g = params0.geometry
-            k3 = float(stroke_ratios(g, 0.5 * (g.stroke_min_m + g.stroke_max_m)).k3)
+            k3 = float(stroke_ratios(g, g.mid_stroke_m).k3)
             initial = values[0] + values[1] * k3 * k3
         else:
             initial = values[0]

@@ -474,7 +474,7 @@ class PlantStateEstimator:
                 s0 = z[0, self._measured.index("stroke_m")]
             else:
                 g = self.params.geometry
-                s0 = 0.5 * (g.stroke_min_m + g.stroke_max_m)
+                s0 = g.mid_stroke_m
             x0 = self.initial_state(s0)
         self.initialise(x0, P0)
         n, nx, nz = u.size, len(self.state_names_), len(self._measured)

@@ -35,7 +35,7 @@ from .params import Stand
 from .validate import finite_array, positive
 
 __all__ = ["quantise", "quantise_command", "MeasurementChain", "PASS_THROUGH", "POSITIONS",
-           "PRESSURE_SUFFIX", "FORCE"]
+           "PRESSURE_SUFFIX", "FORCE", "ENCODER_STREAM", "noise_stream"]
 
 #: Channels recorded exactly as given.
 PASS_THROUGH: tuple[str, ...] = ("time_s", "command_V")
@@ -46,7 +46,7 @@ PRESSURE_SUFFIX = "_Pa"
 #: The load-cell channel.
 FORCE = "force_N"
 
-_ENCODER_STREAM = "position encoder"  # the noise stream the position channels share
+ENCODER_STREAM = "position encoder"  # the noise stream the position channels share
 
 
 def quantise(x: Any, quantum: float) -> np.ndarray:
@@ -115,12 +115,15 @@ def quantise_command(u_V: Any, quantum_V: float, command_max_V: float) -> np.nda
     return _short_decimals(q * np.clip(np.round(finite_array("u_V", u_V, error=SignalError) / q), -k_max, k_max), q)
 
 
-def _stream(seed: int, name: str) -> np.random.Generator:
-    """The noise generator of one channel: a child of ``SeedSequence(seed)`` whose spawn key is
-    the CRC-32 of the channel (or stream) name, so that a channel's noise does not depend on
-    which other channels are measured or on their order."""
+def noise_stream(seed: int, name: str, n: int, sigma: float) -> np.ndarray:
+    """``sigma`` times the n-sample noise of one stream: a child of ``SeedSequence(seed)`` whose
+    spawn key is the CRC-32 of the channel (or stream) name, so that a channel's noise does not
+    depend on which other channels are measured or on their order. The closed loop draws its
+    noise here too, so a noise-on run records what the chain would."""
+    if sigma == 0.0:
+        return np.zeros(n)
     key = zlib.crc32(name.encode("utf-8"))
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,)))
+    return sigma * np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(key,))).standard_normal(n)
 
 
 @dataclass(frozen=True)
@@ -199,7 +202,7 @@ class MeasurementChain:
         if name in PASS_THROUGH:
             return None
         if name in POSITIONS:
-            return _ENCODER_STREAM, self.position_noise_m
+            return ENCODER_STREAM, self.position_noise_m
         if name == FORCE:
             return name, self.force_noise_N
         if name.endswith(PRESSURE_SUFFIX):
@@ -247,7 +250,7 @@ class MeasurementChain:
             else:
                 stream, sigma = plan[name]
                 if stream not in noise:
-                    noise[stream] = sigma * _stream(int(seed), stream).standard_normal(a.shape[0])
+                    noise[stream] = noise_stream(int(seed), stream, a.shape[0], sigma)
                 out = a + noise[stream]
                 if name in POSITIONS:
                     out = quantise(out, self.position_quantum_m)

@@ -96,6 +96,11 @@ class Geometry(_Section):
                 f"closes only for |l_AC - l_BC| = {lo} m < S_AB < l_AC + l_BC = {hi} m")
 
     @property
+    def mid_stroke_m(self) -> float:
+        """The middle of the stroke range [m]: the default operating point of every layer."""
+        return 0.5 * (self.stroke_min_m + self.stroke_max_m)
+
+    @property
     def delta_stroke_m(self) -> float:
         """Usable stroke Delta S, eq 1 [m]."""
         return self.stroke_max_m - self.stroke_min_m

@@ -178,7 +178,7 @@ def _initial(params: PlantParams, initial, initial_stroke_m) -> np.ndarray:
             raise ParameterError(f"initial: expected {N_STATES} states, got shape {y0.shape}")
         return y0
     g = params.geometry
-    s0 = 0.5 * (g.stroke_min_m + g.stroke_max_m) if initial_stroke_m is None else initial_stroke_m
+    s0 = g.mid_stroke_m if initial_stroke_m is None else initial_stroke_m
     return steady_state(params, float(s0), 0.0).state()
 
 

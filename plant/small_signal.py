@@ -86,7 +86,7 @@ def sliding_operating_point(params: PlantParams, settings: SlidingSettings) -> d
     """The operating point of a sliding experiment: bias [V], the steady speed there [m/s],
     the chamber pressures [Pa], the centre stroke [m] and the payload [kg]."""
     g = params.geometry
-    stroke = 0.5 * (g.stroke_min_m + g.stroke_max_m) if settings.stroke_m is None else settings.stroke_m
+    stroke = g.mid_stroke_m if settings.stroke_m is None else settings.stroke_m
     bias = settings.direction * (params.valve.dead_zone_V + settings.bias_excess_V)
     if abs(bias) + settings.amplitude_V > params.valve.command_max_V:
         raise ParameterError(f"bias_excess_V: the bias {bias} V and the multisine exceed the "
