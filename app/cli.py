@@ -1,14 +1,18 @@
 """The ``tlw`` command line: each subcommand parses its arguments and calls one public function.
 
 Exit status: 0 success, 2 bad usage or bad input (one line on stderr, no traceback),
-130 interrupted. ``--json`` puts one machine-readable JSON object on stdout.
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM), 141 when the reader of stdout went away
+(``tlw ... | head``: quietly, as other unix tools). ``--json`` puts one machine-readable JSON
+object on stdout.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import math
+import os
+import signal
 import sys
 from pathlib import Path
 
@@ -33,6 +37,44 @@ EXAMPLES = """examples:
 
 class UsageError(TlwError):
     """A bad argument or input: reported in one line, exit status 2."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be so that the same clean-up runs."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+def _one_line(text: str) -> str:
+    """A message of several lines joined into one (the CLI prints one line per error)."""
+    parts = [line.strip() for line in str(text).splitlines() if line.strip()]
+    return "; ".join(parts) if parts else type(text).__name__
+
+
+def _check_out_file(option: str, path: str, suffixes: tuple[str, ...], what: str) -> None:
+    """An output file must end in what is written to it (derived files go beside it)."""
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise UsageError(f"{option}: expected a {what} file name ending in {' or '.join(suffixes)}, "
+                         f"got {path!r}")
+    if p.is_dir():
+        raise UsageError(f"{option}: cannot write {path!r}: it is a directory")
+    _check_out_dir(option, str(p.parent) if str(p.parent) else ".", parent_of=path)
+
+
+def _check_out_dir(option: str, path: str, parent_of: str | None = None) -> None:
+    """Refuse an output directory that is a file or cannot be created, before any work."""
+    p = Path(path)
+    here = p
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    what = f"{parent_of!r}" if parent_of else f"{path!r}"
+    if here.exists() and not here.is_dir():
+        raise UsageError(f"{option}: cannot write {what}: {here} is a file, not a directory")
+    if here.exists() and not os.access(here, os.W_OK | os.X_OK):
+        raise UsageError(f"{option}: cannot write {what}: directory {here} is not writable")
 
 
 def _add_params(p: argparse.ArgumentParser) -> None:
@@ -200,10 +242,17 @@ def _params(args):
     return params
 
 
+def _check_command(command_V: float, params) -> None:
+    limit = params.valve.command_max_V
+    if not -limit <= command_V <= limit:
+        raise UsageError(f"--command: expected a valve command within +-{limit:g} V (the "
+                         f"parameter set's valve.command_max_V), got {command_V:g}")
+
+
 def _emit(args, payload: dict, text: str) -> None:
     if getattr(args, "json", False):
-        json.dump(payload, sys.stdout, indent=None, allow_nan=False)
-        sys.stdout.write("\n")
+        from tlw.plant.jsonio import dumps
+        sys.stdout.write(dumps(payload, seed=getattr(args, "seed", None)) + "\n")
     else:
         print(text)
 
@@ -230,7 +279,9 @@ def _cmd_fig3(args) -> None:
 def _cmd_fig56(args) -> None:
     from tlw.plant.outputs import write_fig56
     _finite("--command", args.command)
-    summary = write_fig56(_params(args), Path(args.out), command_V=args.command, force=args.force)
+    params = _params(args)
+    _check_command(args.command, params)
+    summary = write_fig56(params, Path(args.out), command_V=args.command, force=args.force)
     lines = [f"Figs. 5-6 written to {args.out}: {', '.join(summary['files'])}"]
     lines += [f"  {k} = {v:.6g}" for k, v in summary["figures"].items()]
     _emit(args, summary, "\n".join(lines))
@@ -284,16 +335,18 @@ def _cmd_linearise(args) -> None:
     from tlw.plant.linearise import linearise
     _finite("--stroke", args.stroke)
     _finite("--command", args.command)
-    lm = linearise(_params(args), args.stroke, args.command,
+    params = _params(args)
+    _check_command(args.command, params)
+    lm = linearise(params, args.stroke, args.command,
                    outputs=("stroke_m", "stroke_rate_m_per_s", "pressure_1_Pa", "pressure_2_Pa"))
     num = [float(c) for c in lm.tf.num[0][0]]
     den = [float(c) for c in lm.tf.den[0][0]]
     poles = [[float(p.real), float(p.imag)] for p in lm.ss.poles()]
     op = lm.operating_point
-    payload = {"operating_point": op.__dict__, "states": list(lm.state_names),
+    payload = {"operating_point": dataclasses.asdict(op), "states": list(lm.state_names),
                "A": lm.ss.A.tolist(), "B": lm.ss.B.tolist(), "C": lm.ss.C.tolist(),
-               "tf_command_to_stroke": {"num": num, "den": den}, "poles": poles}
-    _emit(args, payload, f"operating point: {op}\n{lm.tf}\npoles: {lm.ss.poles()}")
+               "tf_command_to_stroke": {"num": num, "den": den}, "poles_rad_per_s": poles}
+    _emit(args, payload, lm.describe())
 
 
 def _cmd_identify(args) -> int:
@@ -383,15 +436,104 @@ def main(argv: list[str] | None = None) -> int:
         print(message, file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
+    name = args.subcommand
+    previous = _install_sigterm()
     try:
-        status = _COMMANDS[args.subcommand](args)
+        _check_inputs(args)
+        _check_outputs(args)
+        status = _COMMANDS[name](args)
+        sys.stdout.flush()
     except TlwError as exc:
-        print(f"tlw {args.subcommand}: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(name, str(exc))
+    except Terminated:
+        print(f"tlw {name}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print(f"tlw {args.subcommand}: interrupted", file=sys.stderr)
+        print(f"tlw {name}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader of stdout went away (``| head``): stop quietly, as other unix tools do;
+        # stdout goes to /dev/null so that the interpreter's last flush does not fail again.
+        _silence_stdout()
+        return 141
+    except MemoryError:
+        return _error(name, "out of memory; the request is too large for this machine "
+                            "(reduce the record length, model order or number of runs)")
+    except RecursionError:
+        return _error(name, "an input is nested too deeply to read")
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        return _error(name, f"{where}{exc.strerror or exc}")
+    finally:
+        _restore_sigterm(previous)
     return int(status or 0)
+
+
+def _error(name: str, message: str) -> int:
+    try:
+        print(f"tlw {name}: error: {_one_line(message)}", file=sys.stderr)
+    except (BrokenPipeError, ValueError):
+        pass
+    return 2
+
+
+def _install_sigterm():
+    """SIGTERM handled as Ctrl-C (in the main thread only; signals cannot be set elsewhere)."""
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def _restore_sigterm(previous) -> None:
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass        # not a real file descriptor (a test's capture): nothing to flush
+
+
+#: Commands whose --out names a file: (accepted suffixes, what is written).
+_OUT_FILES = {"simulate": ((".csv",), "stand-data CSV"), "experiment": ((".csv",), "stand-data CSV"),
+              "identify": ((".json", ".mat"), "model (JSON or MATLAB)")}
+_OUT_DIRS = ("fig3", "fig56", "design", "report", "examples", "pipeline")
+
+
+#: Input files named by options: (option attribute, what, largest size [bytes]).
+_INPUT_FILES = (("params", "parameter file", "toml"), ("study", "study definition", "toml"),
+                ("spec", "specification", "toml"), ("mapping", "column mapping", "toml"),
+                ("model", "model file", "json"))
+
+
+def _check_inputs(args) -> None:
+    """Input files given by option: regular files of bounded size (``/dev/zero`` is refused
+    before it is read); existence and content are checked by their readers."""
+    from tlw.plant.limits import MAX_JSON_BYTES, MAX_TOML_BYTES, check_input_file
+    for attr, what, kind in _INPUT_FILES:
+        path = getattr(args, attr, None)
+        if path and Path(path).exists():
+            check_input_file(path, MAX_TOML_BYTES if kind == "toml" else MAX_JSON_BYTES,
+                             what=what, error=UsageError)
+
+
+def _check_outputs(args) -> None:
+    out = getattr(args, "out", None)
+    if out is None:
+        return
+    if args.subcommand in _OUT_FILES:
+        suffixes, what = _OUT_FILES[args.subcommand]
+        _check_out_file("--out", out, suffixes, what)
+    elif args.subcommand in _OUT_DIRS:
+        _check_out_dir("--out", out)
+    workdir = getattr(args, "workdir", None)
+    if workdir:
+        _check_out_dir("--workdir", workdir)
 
 
 if __name__ == "__main__":

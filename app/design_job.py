@@ -23,7 +23,9 @@ from tlw.design.evaluate import (evaluate_controller, matched_deadbeat_sweep, pa
                                  warm_start_sweep)
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
 from tlw.design.loopplots import plot_loop_views
+from tlw.design.matfile import controller_mat_bytes, controller_mat_variables
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
+from tlw.identify.matfile import file_sha256
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
 from tlw.plant.plots import figure_png
@@ -147,8 +149,10 @@ def controller_figures(name: str, ev) -> dict[str, bytes]:
 
 def _evaluate_one(name: str, dm):
     try:
-        ev = evaluate_controller(name, dm)
-        outcome = (ev, controller_figures(name, ev))
+        mat = {}                  # the MATLAB export of the design, taken before its first run
+        ev = evaluate_controller(name, dm, on_design=lambda c: mat.update(
+            controller_mat_variables(c, name=name)))
+        outcome = (ev, controller_figures(name, ev), mat)
     except DesignError as exc:
         outcome = exc
     _picklable_systems()
@@ -215,6 +219,12 @@ def _gate_model(path: str, accept_risk: bool) -> list[str]:
     return []
 
 
+#: Bounds of ``--sample-time``: the stand samples at 1 kHz; the hydraulic poles reach about
+#: 150 rad/s, which a controller slower than 10 Hz cannot follow.
+MIN_SAMPLE_TIME_S = 1e-5
+MAX_SAMPLE_TIME_S = 0.1
+
+
 def run_design(controller: str, *, model: str | None, params_file: str | None,
                sample_time_s: float | None, out: Path, force: bool, gate: bool = True,
                progress=None, workers: int | None = None, accept_model_risk: bool = False) -> dict:
@@ -227,6 +237,10 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         raise DesignError(f"--controller: expected one of {[*CONTROLLER_NAMES, 'all']}, got {controller!r}")
     if sample_time_s is not None and not (np.isfinite(sample_time_s) and sample_time_s > 0):
         raise DesignError(f"--sample-time: expected a positive time [s], got {sample_time_s}")
+    if sample_time_s is not None and not MIN_SAMPLE_TIME_S <= sample_time_s <= MAX_SAMPLE_TIME_S:
+        raise DesignError(f"--sample-time: expected {MIN_SAMPLE_TIME_S:g} s to {MAX_SAMPLE_TIME_S:g} s "
+                          f"(slower cannot follow the valve and pressure dynamics, faster would "
+                          f"not fit the closed-loop runs in memory), got {sample_time_s:g} s")
     if workers is not None and workers < 1:
         raise DesignError(f"--workers: expected a positive number of processes, got {workers}")
     params = load_params(params_file)
@@ -237,7 +251,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
           else design_model_from_plant(params, sample_time_s=sample_time_s))
     targets = ([out / f"{n}.json" for n in names] + [out / f"{n}_nominal.csv" for n in names]
                + [out / f"{n}_nominal.png" for n in names]
-               + [out / f"{n}_loop_views.png" for n in names]
+               + [out / f"{n}_loop_views.png" for n in names] + [out / f"{n}.mat" for n in names]
                + [out / "design.json", out / "metrics.csv", out / "step_responses.png",
                   out / "load_mass.png"])
     out.mkdir(parents=True, exist_ok=True)
@@ -245,6 +259,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         check_output_path(t, force=force)
     t0 = time.perf_counter()
     evaluations, figures, warnings, design_failures = {}, {}, list(model_warnings), {}
+    mat_variables = {}
     warm = None
     for name, outcome in _evaluate_all(names, dm, workers, progress,
                                        warm_adaptive=controller == "all" and "adaptive" in names):
@@ -258,7 +273,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
             design_failures[name] = str(outcome)   # one design failing does not stop the others
             warnings.append(f"{name}: design failed: {outcome}")
         else:
-            evaluations[name], figures[name] = outcome
+            evaluations[name], figures[name], mat_variables[name] = outcome
     evaluations = {n: evaluations[n] for n in names if n in evaluations}
     rows = []
     for name, ev in evaluations.items():
@@ -300,6 +315,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     for name in evaluations:
         files[out / f"{name}.json"] = json.dumps({"format": "tlw-controller", "version": 1,
                                                   **summary["controllers"][name], "name": name}, indent=1) + "\n"
+        files[out / f"{name}.mat"] = controller_mat_bytes(
+            mat_variables[name], source_model_sha256=file_sha256(model) if model else None)
     files[out / "design.json"] = json.dumps(summary, indent=1) + "\n"
     files[out / "metrics.csv"] = _csv(pd.DataFrame(rows))
     if evaluations:

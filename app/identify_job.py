@@ -5,15 +5,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from tlw.identify.experiment import IdentificationError
+from tlw.identify.experiment import IdentificationError, read_experiments
 from tlw.identify.summary import is_sliding, remove_drift
 from tlw.identify.workflow import (STRUCTURES, fit_greybox_files, identify_experiments, parse_order,
-                                   read_experiments, write_identification)
+                                   write_identification)
+from tlw.plant.errors import StandDataError
+from tlw.plant.limits import read_toml
 from tlw.plant.params import load_params
 from tlw.plant.standdata import read_stand_csv
 from tlw.plant.units import ColumnMapping
 
-__all__ = ["run_identify"]
+__all__ = ["run_identify", "MAX_ORDER"]
+
+#: Largest order (each of na, nb, nk, poles, zeros, n) ``tlw identify`` fits.
+MAX_ORDER = 100
 
 
 def _model_lines(figures: dict, settings: dict | None) -> list[str]:
@@ -95,7 +100,11 @@ def _run_hold(exps, structure, order_values, split, integrator, decimate, delay_
                "dead_zone": "outside", "drift_removed": "polynomial of degree 3 per record",
                "directions": model.settings["directions"], "records": records,
                "warnings": [w for r in records for w in r["warnings"]]}
-    save_model(out, model, experiments=estimation, figures=figures, force=force)
+    if out.suffix.lower() == ".mat":
+        from tlw.identify.matfile import write_model_mat
+        write_model_mat(model, out, force, experiments=estimation)
+    else:
+        save_model(out, model, experiments=estimation, figures=figures, force=force)
     lines = [f"{structure} models of {len(models)} sliding records, extrapolated to the centred valve, "
              f"written to {out}"]
     for r in records:
@@ -123,7 +132,12 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         raise IdentificationError(f"--model: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not 0.0 < split < 1.0:
         raise IdentificationError(f"--split: expected a fraction in (0, 1), got {split}")
-    col_map = ColumnMapping.from_toml(mapping) if mapping else None
+    col_map = (ColumnMapping.from_dict(read_toml(mapping, what="column mapping", error=StandDataError))
+               if mapping else None)
+    to_mat = Path(out).suffix.lower() == ".mat"
+    if to_mat and structure == "greybox":
+        raise IdentificationError(f"--out {out}: a grey-box model is written as JSON only (it has "
+                                  f"no linear system for MATLAB)")
     if structure == "greybox":
         if not free:
             raise IdentificationError("--free: the grey-box fit needs the parameters to estimate")
@@ -150,6 +164,10 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         return {"model": str(out), "figures": figures, "files": [str(out)], "converged": converged,
                 "text": text}
     order_values = parse_order(structure, order)
+    if max(order_values, default=0) > MAX_ORDER:
+        raise IdentificationError(f"--order: expected orders of at most {MAX_ORDER} (a hydraulic "
+                                  f"axis needs a handful; larger fits do not fit in memory or "
+                                  f"time), got {order}")
     exps = _about_drift(read_experiments(files, inputs=inputs, outputs=outputs, mapping=col_map))
     if hold:
         if validation:
@@ -172,8 +190,14 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
     report = identify_experiments(est, val, structure=structure, order=order_values, integrator=integrator,
                                   decimate=decimate, delay_s=delay_s, feedthrough=feedthrough)
     if note:
-        report.figures.setdefault("warnings", []).append(note)
-    written = write_identification(report, out, force=force)
+        from dataclasses import replace     # the report is frozen: a new one with the note
+        report = replace(report, figures={**report.figures,
+                                          "warnings": (*report.figures.get("warnings", ()), note)})
+    if to_mat:
+        from tlw.identify.matfile import write_identification_mat
+        written = write_identification_mat(report, out, force=force)
+    else:
+        written = write_identification(report, out, force=force)
     settings = {**dict(report.model.settings), "dt_s": report.model.dt_s}
     return {"model": str(out), "figures": report.figures, "files": written,
             "text": _text(structure, out, report.figures, settings)}

@@ -59,7 +59,7 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False, pro
     mid = g.mid_stroke_m
     lm = linearise(params, mid, 1.0)
     summary["linearised_at"] = {"stroke_m": mid, "command_V": 1.0,
-                                "poles": [[float(p.real), float(p.imag)] for p in lm.ss.poles()]}
+                                "poles_rad_per_s": [[float(p.real), float(p.imag)] for p in lm.ss.poles()]}
     csv = {e["signal"]: e["files"][0] for e in summary["experiments"]}
     models = out_dir / "models"
     models.mkdir(exist_ok=True)

@@ -11,9 +11,11 @@ from typing import Sequence
 
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
-from tlw.plant.atomic import atomic_write_group, check_output_path
+from tlw.plant.atomic import (atomic_write_group, check_output_path, ensure_directory,
+                             remove_stale_temporaries)
 from tlw.plant.params import load_params
 from tlw.report.html import write_report
+from tlw.report.runner_pool import check_scheduler_address, connect_scheduler
 from tlw.report.scenarios import StudyDefinition, StudyError
 from tlw.report.spec import Specification
 from tlw.report.study import run_study
@@ -49,14 +51,24 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
     if changes:
         definition = StudyDefinition.from_dict({**definition.to_dict(), **changes})
     spec = _spec(spec_file)
+    if workers is not None and workers < 1:
+        raise StudyError(f"--workers: expected a positive number of processes, got {workers}")
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
     params = load_params(params_file)
-    dm = design_model_from_file(model, params) if model else design_model_from_plant(params)
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_directory(out)
+    remove_stale_temporaries(out)           # of a run that was killed
     targets = [out / "report.html", out / "runs.csv", out / "runs.json", out / "spec.json"]
     for t in targets:
         check_output_path(t, force=force)
-    study = run_study(definition, design_model=dm, workdir=workdir or (out / "runs"),
-                      n_workers=workers, scheduler=scheduler, progress=True)
+    client = connect_scheduler(scheduler) if scheduler is not None else None   # fail fast
+    try:
+        dm = design_model_from_file(model, params) if model else design_model_from_plant(params)
+        study = run_study(definition, design_model=dm, workdir=workdir or (out / "runs"),
+                          n_workers=workers, scheduler=client, progress=True)
+    finally:
+        if client is not None:
+            client.close()
     result = spec.check(study)
     write_report(out / "report.html", study, result, force=force)
     atomic_write_group({out / "runs.csv": study.to_csv(), out / "runs.json": study.to_json(),

@@ -9,15 +9,25 @@ by the same function for every model.
 
 Peers (installed only for the benchmark; each is skipped with a note if missing):
 SIPPY (PyPI sippy-unipi) for ARX and N4SID, nfoursid for N4SID.
+
+Every fit runs as a user gets it: no thread pinning here (the library itself limits BLAS to
+one thread inside its fits, :mod:`tlw.identify.threads`). Times are the median of repeated
+fits after a warm-up, with min, max and interquartile range beside it. :func:`bench_threads`
+times ARX(4, 4, 1) and N4SID of order 3 at the library's default against the same fits with
+that limit bypassed (BLAS at the machine's default thread count, as before the limit),
+interleaved so that both see the same load from other processes.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 
 import control
 import numpy as np
 
+import tlw.identify.arx as arx_module
 from tlw.identify.arx import ARX
 from tlw.identify.experiment import Experiment
 from tlw.identify.models import LinearModel
@@ -29,6 +39,8 @@ from tlw.plant.signals import prbs
 
 N_EST, N_VAL, DT = 100_000, 20_000, 1e-3
 ORDER = 3
+REPEAT = 11          # fits per timing (median and spread)
+REPEAT_PEER = 3      # the peers are slower: fewer repetitions
 
 
 def _data(seed: int = 0):
@@ -54,18 +66,40 @@ def _fit_of(model: LinearModel, val: Experiment) -> float:
     return float(compare(model, val, mode="simulation").fit_percent[0])
 
 
-def _timed(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, out
+def spread(times_s, cpu_s=None) -> dict:
+    """Median, min, max and interquartile range [s] of repeated timings (and the median CPU
+    time [s] of the process, if given)."""
+    t = np.asarray(times_s, float)
+    q1, q3 = np.percentile(t, [25, 75])
+    out = {"median": float(np.median(t)), "min": float(t.min()), "max": float(t.max()),
+           "iqr": float(q3 - q1), "repeats": int(t.size)}
+    if cpu_s is not None:
+        out["cpu_median"] = float(np.median(cpu_s))
+    return out
 
 
-def _record(name, ours_t, ours_fit, peers):
+def _timed(fn, repeat: int = REPEAT):
+    """(spread of the wall times, output of the last call) of ``repeat`` calls."""
+    times, cpu, out = [], [], None
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return spread(times, cpu), out
+
+
+def _record(name, ours, ours_fit, peers):
     best = min((p for p in peers if p.get("figure") is not None), key=lambda p: p["figure"], default=None)
-    return {"benchmark": name, "unit": "s", "figure": ours_t, "fit_percent": ours_fit,
-            "peers": peers, "peer_figure": None if best is None else best["figure"],
-            "ratio_peer_over_ours": None if best is None else best["figure"] / ours_t,
+    return {"benchmark": name, "unit": "s", "figure": ours["median"], "spread": ours,
+            "fit_percent": ours_fit, "peers": peers,
+            "peer_figure": None if best is None else best["figure"],
+            "ratio_peer_over_ours": None if best is None else best["figure"] / ours["median"],
             "target": "<= 1 s; fit % >= the peers', time <= the peers'"}
+
+
+def _peer(name, stats, **extra):
+    return {"peer": name, "figure": stats["median"], "spread": stats, **extra}
 
 
 def bench_arx() -> dict:
@@ -83,10 +117,10 @@ def bench_arx() -> dict:
         import sippy_unipi
         # SIPPY's third order is the delay beyond one sample: 0 is tlw's nk = 1.
         tp, res = _timed(lambda: sippy_unipi.system_identification(
-            est.y[:, 0], est.u[:, 0], "ARX", ARX_orders=[ORDER, ORDER, 0], tsample=DT))
+            est.y[:, 0], est.u[:, 0], "ARX", ARX_orders=[ORDER, ORDER, 0], tsample=DT), REPEAT_PEER)
         g = control.tf(np.asarray(res.NUMERATOR, float).ravel(), np.asarray(res.DENOMINATOR, float).ravel(), DT)
         peer = LinearModel("arx", g, DT, ("command_V",), ("v_m_per_s",))
-        peers.append({"peer": "SIPPY (sippy-unipi) ARX, LLS", "figure": tp, "fit_percent": _fit_of(peer, val)})
+        peers.append(_peer("SIPPY (sippy-unipi) ARX, LLS", tp, fit_percent=_fit_of(peer, val)))
     except Exception as exc:  # noqa: BLE001 - a missing or failing peer is reported, not fatal
         peers.append({"peer": "SIPPY ARX", "figure": None, "note": f"{type(exc).__name__}: {exc}"[:200]})
     return _record("arx_100k_samples", t, _fit_of(fit.model_, val), peers)
@@ -107,17 +141,66 @@ def bench_subspace() -> dict:
             n4 = NFourSID(frame, output_columns=["y"], input_columns=["u"], num_block_rows=10)
             n4.subspace_identification()
             return n4.system_identification(rank=ORDER)[0]
-        tp, ss = _timed(run)
+        tp, ss = _timed(run, REPEAT_PEER)
         peer = LinearModel("ss", control.ss(ss.a, ss.b, ss.c, ss.d, DT), DT, ("command_V",), ("v_m_per_s",))
-        peers.append({"peer": "nfoursid N4SID (10 block rows)", "figure": tp, "fit_percent": _fit_of(peer, val)})
+        peers.append(_peer("nfoursid N4SID (10 block rows)", tp, fit_percent=_fit_of(peer, val)))
     except Exception as exc:  # noqa: BLE001
         peers.append({"peer": "nfoursid", "figure": None, "note": f"{type(exc).__name__}: {exc}"[:200]})
     try:
         import sippy_unipi
         tp, res = _timed(lambda: sippy_unipi.system_identification(
-            est.y[:, 0], est.u[:, 0], "N4SID", SS_fixed_order=ORDER, SS_f=10, SS_p=10, tsample=DT))
+            est.y[:, 0], est.u[:, 0], "N4SID", SS_fixed_order=ORDER, SS_f=10, SS_p=10, tsample=DT),
+            REPEAT_PEER)
         peer = LinearModel("ss", control.ss(res.A, res.B, res.C, res.D, DT), DT, ("command_V",), ("v_m_per_s",))
-        peers.append({"peer": "SIPPY (sippy-unipi) N4SID (f = p = 10)", "figure": tp, "fit_percent": _fit_of(peer, val)})
+        peers.append(_peer("SIPPY (sippy-unipi) N4SID (f = p = 10)", tp, fit_percent=_fit_of(peer, val)))
     except Exception as exc:  # noqa: BLE001
         peers.append({"peer": "SIPPY N4SID", "figure": None, "note": f"{type(exc).__name__}: {exc}"[:200]})
     return _record("subspace_100k_samples", t, _fit_of(fit.model_, val), peers)
+
+
+@contextlib.contextmanager
+def _machine_default_threads():
+    """The fits with the library's BLAS limit bypassed (its decorated functions unwrapped)."""
+    arx_fit, sub_fit = arx_module._fit, Subspace.fit
+    arx_module._fit, Subspace.fit = arx_fit.__wrapped__, sub_fit.__wrapped__
+    try:
+        yield
+    finally:
+        arx_module._fit, Subspace.fit = arx_fit, sub_fit
+
+
+def _blas_threads() -> list[int]:
+    from threadpoolctl import threadpool_info
+    return sorted({lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"})
+
+
+def bench_threads(repeat: int = REPEAT) -> list[dict]:
+    """ARX(4, 4, 1) and N4SID (order 3, default bootstrap) on 100,000 samples: the library's
+    default (one BLAS thread inside the fit) against the machine's default BLAS threads,
+    ``repeat`` fits each, alternating which goes first."""
+    u, y0, noise, _ = _data(2)
+    est, _ = _experiments(u, y0 + noise)
+    fits = {"arx_441_100k_samples_threads": lambda: ARX(4, 4, 1).fit(est),
+            "n4sid_order3_100k_samples_threads": lambda: Subspace(3).fit(est)}
+    out = []
+    for name, fit in fits.items():
+        fit()                                                              # warm-up
+        with _machine_default_threads():
+            fit()
+        runs = {"library": ([], []), "machine": ([], [])}
+        for r in range(repeat):
+            for mode in (("library", "machine") if r % 2 == 0 else ("machine", "library")):
+                with _machine_default_threads() if mode == "machine" else contextlib.nullcontext():
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    fit()
+                    runs[mode][0].append(time.perf_counter() - t0)
+                    runs[mode][1].append(time.process_time() - c0)
+        ours, peer = spread(*runs["library"]), spread(*runs["machine"])
+        out.append({"benchmark": name, "unit": "s", "figure": ours["median"], "spread": ours,
+                    "peer": "the same fit with BLAS at the machine's default "
+                            f"{_blas_threads()} threads (the library's limit bypassed)",
+                    "peer_figure": peer["median"], "peer_spread": peer,
+                    "ratio_peer_over_ours": peer["median"] / ours["median"],
+                    "cores": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
+                    "target": "ratio >= 1 (the library's thread choice is not slower)"})
+    return out

@@ -4,8 +4,12 @@
     python benchmarks/run.py --only simulate
 
 Each line has the figure, the peer's figure measured in the same run, their ratio, and the
-target. Times are wall-clock seconds, best of several repetitions (after a
-warm-up run that loads the compiled code); single-run benchmarks pin numba to one thread.
+target. Times are wall-clock seconds, the median of several repetitions (after a warm-up run
+that loads the compiled code) with min, max and interquartile range in ``spread``; the long
+jobs run fewer times (batch and grey-box 3, design and report once). Nothing here pins threads: every
+figure is what a user gets with the library's own thread choices (numba on every core for the
+batches, one BLAS thread inside the identification fits). ``--only startup`` times short
+``tlw`` commands as fresh processes (CPU time) beside bare Python and numpy's import.
 """
 
 from __future__ import annotations
@@ -29,13 +33,16 @@ from tlw.plant.operating import steady_state  # noqa: E402
 from tlw.plant.simulate import DEFAULT_RTOL, simulate, simulate_batch  # noqa: E402
 
 
-def _best(fn, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
+def _median(fn, repeat: int) -> tuple[dict, object]:
+    """(spread of the wall times [s] of ``repeat`` calls, the last call's output)."""
+    from bench_identify import spread
+    times, cpu, out = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return spread(times, cpu), out
 
 
 def _emit(record: dict) -> None:
@@ -56,11 +63,13 @@ def bench_simulate(params) -> None:
     for name, (u, s0) in _scenarios(params).items():
         y0 = steady_state(params, s0, 0.0).state()
         simulate(params, u, initial=y0)  # warm-up: load the compiled code
-        t_ours, ours = _best(lambda: simulate(params, u, initial=y0), 7)
-        t_peer, peer = _best(lambda: simulate_reference(params, u, 1000.0, y0[:4], rtol=DEFAULT_RTOL), 2)
+        s_ours, ours = _median(lambda: simulate(params, u, initial=y0), 7)
+        s_peer, peer = _median(lambda: simulate_reference(params, u, 1000.0, y0[:4], rtol=DEFAULT_RTOL), 3)
+        t_ours, t_peer = s_ours["median"], s_peer["median"]
         ref = np.asarray(peer)
         diff = np.abs(np.asarray(ours.states[:, :4]) - ref) / np.ptp(ref, axis=0)
         _emit({"benchmark": f"simulate_10s_1kHz_{name}", "unit": "s", "figure": t_ours,
+               "spread": s_ours, "peer_spread": s_peer,
                "peer": f"scipy solve_ivp LSODA, Python RHS (benchmarks/reference_model.py), "
                        f"same rtol {DEFAULT_RTOL:g}",
                "peer_figure": t_peer, "ratio_peer_over_ours": t_peer / t_ours,
@@ -81,11 +90,12 @@ def bench_batch(params) -> None:
         variants.append(p)
     u = _scenarios(params)["prbs"][0]
     simulate_batch(variants[:4], u, initial_stroke_m=2.0)  # warm-up
-    t_batch, states = _best(lambda: simulate_batch(variants, u, initial_stroke_m=2.0), 2)
+    s_batch, states = _median(lambda: simulate_batch(variants, u, initial_stroke_m=2.0), 3)
     sub = variants[:50]
-    t_serial, _ = _best(lambda: [simulate(v, u, initial_stroke_m=2.0) for v in sub], 1)
-    t_serial *= n_var / len(sub)
+    s_serial, _ = _median(lambda: [simulate(v, u, initial_stroke_m=2.0) for v in sub], 3)
+    t_batch, t_serial = s_batch["median"], s_serial["median"] * n_var / len(sub)
     _emit({"benchmark": "batch_1000_variants_10s", "unit": "s", "figure": t_batch,
+           "spread": s_batch, "peer_spread_50_variants": s_serial,
            "peer": "the same variants one after another with simulate() (50 timed, scaled to 1000)",
            "peer_figure": t_serial, "ratio_peer_over_ours": t_serial / t_batch,
            "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
@@ -93,12 +103,22 @@ def bench_batch(params) -> None:
 
 
 def bench_identification(params) -> None:
-    """ARX and subspace on 100,000 samples beside SIPPY / nfoursid; the grey-box fit."""
+    """ARX and subspace on 100,000 samples beside SIPPY / nfoursid, and at the library's
+    thread default beside the machine's; the grey-box fit."""
     import bench_identify
     from bench_greybox import bench_greybox
     _emit(bench_identify.bench_arx())
     _emit(bench_identify.bench_subspace())
+    for record in bench_identify.bench_threads():
+        _emit(record)
     _emit(bench_greybox())
+
+
+def bench_start_up(params) -> None:
+    """CPU time of `tlw --help`, `--version`, `kinematics --json` beside python and numpy."""
+    from bench_startup import bench_startup
+    for record in bench_startup(7):
+        _emit(record)
 
 
 def _timed_cli(argv, env_extra=None) -> tuple[float, float, int]:
@@ -142,7 +162,7 @@ def bench_robustness(params) -> None:
 
 
 BENCHMARKS = {"simulate": bench_simulate, "batch": bench_batch, "identify": bench_identification,
-              "design": bench_design, "report": bench_robustness}
+              "design": bench_design, "report": bench_robustness, "startup": bench_start_up}
 
 
 def main(argv=None) -> int:

@@ -171,11 +171,18 @@ def _jsonable(d: dict) -> dict:
 def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
                         mass_factors: Sequence[float] = MASS_FACTORS,
                         forces_N: Sequence[float] = FORCES_N,
-                        disturbances_N: Sequence[float] = DISTURBANCES_N) -> ControllerEvaluation:
-    """Design ``name`` from ``dm`` and evaluate it (see the module docstring)."""
+                        disturbances_N: Sequence[float] = DISTURBANCES_N,
+                        on_design=None) -> ControllerEvaluation:
+    """Design ``name`` from ``dm`` and evaluate it (see the module docstring).
+
+    ``on_design``: None, or ``callable(controller)`` called with the designed controller before
+    its first run (an export of the design as designed, without designing it twice).
+    """
     t0 = time.perf_counter()
     controller = build_controller(name, dm)
     t_design = time.perf_counter() - t0
+    if on_design is not None:
+        on_design(controller)
     warnings, failures = [], []
     nominal, verdict = judged_run(controller, dm.params, scenario)
     nominal_metrics = run_row(nominal, verdict)

@@ -49,10 +49,10 @@ import scipy.linalg
 from tlw.identify.experiment import (Experiment, IdentificationError, check_same_signals,
                                      integer_setting)
 from tlw.identify.models import LinearModel
+from tlw.identify.threads import single_blas_thread
 from tlw.identify.validation import compare
 
-__all__ = ["ARX", "OrderSelection", "RankDeficientError", "arx_regressors", "select_arx_order",
-           "estimate_delay"]
+__all__ = ["ARX", "OrderSelection", "RankDeficientError", "arx_regressors", "select_arx_order"]
 
 _RANK_TOL = 1e-10  # relative singular value below which the regressors count as rank deficient
 _BLOCK_ROWS = 4096  # rows per block of the blocked QR (fits in cache; 10x faster than one QR)
@@ -199,6 +199,7 @@ def _observer_form(a: np.ndarray, b: list[np.ndarray], nk: Sequence[int], n: int
 
 
 # ---------------------------------------------------------------------------- estimator
+@single_blas_thread()     # small blocked QRs: threads only spin (identify/threads.py)
 def _fit(exps: list[Experiment], na, nb, nk, ridge, start=None):
     rows = [arx_regressors(e, na, nb, nk, start=start) for e in exps]
     phi = np.vstack([r[0] for r in rows])
@@ -257,7 +258,7 @@ class ARX:
         return f"ARX(na={self.na!r}, nb={self.nb!r}, nk={self.nk!r}, ridge={self.ridge!r})"
 
     def fit(self, experiments: Experiment | Sequence[Experiment]) -> "ARX":
-        """Estimate from one experiment or several fitted together. Returns self."""
+        """Estimate from ``experiments``, one experiment or several fitted together. Returns self."""
         return self._fit(experiments)
 
     def _fit(self, experiments, start: int | None = None) -> "ARX":
@@ -407,31 +408,3 @@ def select_arx_order(est, val: Experiment | None = None, *, na_range=range(1, 5)
     return OrderSelection(table, best, criterion)
 
 
-def estimate_delay(exp: Experiment | Sequence[Experiment], max_delay: int = 20, *,
-                   min_delay: int = 0, na: int = 2, nb: int = 2) -> int | tuple[int, ...]:
-    """Input delay [samples] that minimises the loss of an ARX(na, nb, nk) (MATLAB ``delayest``).
-
-    Every nk in ``min_delay .. max_delay`` is fitted over the same regression rows; the delay
-    with the smallest residual sum of squares wins. With several inputs each input's delay is
-    scanned in turn (the others kept at their best so far, starting at ``min_delay``).
-
-    Returns
-    -------
-    int, or tuple of int with several inputs
-        Delay(s) [samples].
-    """
-    exps = _as_experiments(exp)
-    lo, hi = _int("min_delay", min_delay, 0), _int("max_delay", max_delay, 0)
-    if hi < lo:
-        raise IdentificationError(f"max_delay: expected at least min_delay = {lo}, got {hi}")
-    na, nb = _int("na", na, 0), _int("nb", nb, 1)
-    n_u = exps[0].u.shape[1]
-    start = max(na, hi + nb - 1)
-    nk = [lo] * n_u
-    for j in range(n_u):
-        losses = []
-        for k in range(lo, hi + 1):
-            trial = nk[:j] + [k] + nk[j + 1:]
-            losses.append(_fit(exps, na, (nb,) * n_u, tuple(trial), 0.0, start)[2])
-        nk[j] = lo + int(np.argmin(losses))
-    return nk[0] if n_u == 1 else tuple(nk)

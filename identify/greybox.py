@@ -54,6 +54,7 @@ from tlw.identify.experiment import IdentificationError
 from tlw.identify.greybox_engine import FAILED, OUTPUTS, Records, ResidualEngine
 from tlw.identify.greybox_params import FREE_PARAMETERS, apply_to_params, resolve_free
 from tlw.identify.greybox_stats import uncertainty
+from tlw.identify.threads import single_blas_thread
 from tlw.plant.params import PlantParams
 
 __all__ = ["GreyBoxFit", "OUTPUTS", "FREE_PARAMETERS"]
@@ -183,6 +184,7 @@ class GreyBoxFit:
         return lo, hi
 
     # ------------------------------------------------------------------ fit
+    @single_blas_thread()     # BLAS threads would spin against the parallel simulations
     def fit(self, stand_records, params0: PlantParams) -> "GreyBoxFit":
         """Estimate the free parameters from ``stand_records`` (list of StandData or
         Experiment, each with ``command_V`` and the outputs), starting from ``params0``.

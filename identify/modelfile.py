@@ -34,6 +34,7 @@ import control
 import numpy as np
 
 from tlw.plant.atomic import atomic_write
+from tlw.plant.limits import first_non_finite, read_json
 from tlw.plant.params import PlantParams, params_from_dict, params_to_dict
 
 from .experiment import Experiment, IdentificationError
@@ -45,6 +46,8 @@ __all__ = ["FORMAT", "VERSION", "ModelFileError", "GreyBoxModel", "save_model", 
 FORMAT = "tlw-model"
 VERSION = 1
 LINEAR_KINDS = ("arx", "oe", "tf", "ss", "frf")
+#: Largest system order a model file may hold (the design layer's matrices grow with its square).
+MAX_SYSTEM_ORDER = 200
 
 
 class ModelFileError(IdentificationError):
@@ -94,12 +97,56 @@ def _system_to_dict(sys) -> dict:
             "D": _array(sys.D), "dt": dt}
 
 
+def _finite_array(where: str, value, *, optional: bool = False) -> None:
+    """Refuse NaN, infinities, non-numbers and empty arrays in a numeric entry, naming it."""
+    if value is None and optional:
+        return
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelFileError(f"{where}: expected numbers, got {_short(value)}") from None
+    if a.size == 0:
+        raise ModelFileError(f"{where}: expected numbers, got an empty list")
+    if not np.all(np.isfinite(a)):
+        raise ModelFileError(f"{where}: expected finite numbers, got {_short(value)}")
+
+
+def _short(value, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def _system_from_dict(d: Mapping[str, Any]):
+    if not isinstance(d, Mapping):
+        raise ModelFileError(f"system: expected a table, got {_short(d)}")
     dt = d.get("dt")
+    if dt is not None:
+        _finite_array("system.dt", dt)
+        if float(dt) <= 0:
+            raise ModelFileError(f"system.dt: expected a positive sample time [s] or null, got {dt!r}")
     dt = 0 if dt is None else float(dt)
     if d.get("type") == "tf":
+        for key in ("num", "den"):
+            _finite_array(f"system.{key}", d[key])
+        num = np.trim_zeros(np.atleast_1d(np.asarray(d["num"], dtype=float)), "f")
+        den = np.trim_zeros(np.atleast_1d(np.asarray(d["den"], dtype=float)), "f")
+        if den.size == 0:
+            raise ModelFileError("system.den: expected a non-zero denominator")
+        if den.size - 1 > MAX_SYSTEM_ORDER:
+            raise ModelFileError(f"system.den: order {den.size - 1} is more than the "
+                                 f"{MAX_SYSTEM_ORDER} a model file may have")
+        if num.size > den.size:
+            raise ModelFileError(f"system: a transfer function of numerator degree {num.size - 1} "
+                                 f"over denominator degree {den.size - 1} is not proper "
+                                 f"(expected num no longer than den)")
         return control.tf(d["num"], d["den"], dt)
     if d.get("type") == "ss":
+        for key in ("A", "B", "C", "D"):
+            _finite_array(f"system.{key}", d[key])
+        n = np.shape(np.asarray(d["A"], dtype=float))[0] if np.ndim(d["A"]) else 0
+        if n > MAX_SYSTEM_ORDER:
+            raise ModelFileError(f"system.A: order {n} is more than the {MAX_SYSTEM_ORDER} a "
+                                 f"model file may have")
         return control.ss(d["A"], d["B"], d["C"], d["D"], dt)
     raise ModelFileError(f"system type: expected 'tf' or 'ss', got {d.get('type')!r}")
 
@@ -109,13 +156,22 @@ def _data_records(experiments: Sequence[Experiment] | None) -> list[dict]:
              "sample_rate_Hz": e.sample_rate_Hz} for e in (experiments or [])]
 
 
+def _plain(value):
+    """Mappings as dicts and tuples as lists, all the way down (read-only figures to JSON)."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
 def model_to_dict(model, *, experiments: Sequence[Experiment] | None = None,
                   figures: Mapping[str, Any] | None = None) -> dict:
     """The JSON-able content of a model file."""
     head = {"format": FORMAT, "version": VERSION, "kind": model.kind,
             "created_by": f"tlw {_version()}",
             "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
-            "data": _data_records(experiments), "figures": dict(figures or {})}
+            "data": _data_records(experiments), "figures": _plain(figures or {})}
     if isinstance(model, LinearModel):
         head.update({
             "settings": dict(model.settings), "dt_s": model.dt_s,
@@ -143,6 +199,12 @@ def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
     try:
         if kind in LINEAR_KINDS:
             p = d.get("parameters") or {}
+            _finite_array("dt_s", d["dt_s"])
+            for where, value in (("K", d.get("K")), ("parameters.values", p.get("values")),
+                                 ("parameters.covariance", p.get("covariance")),
+                                 ("noise_variance", d.get("noise_variance"))):
+                if value is not None and np.size(value) > 0:
+                    _finite_array(where, value)
             return LinearModel(
                 kind, _system_from_dict(d["system"]), float(d["dt_s"]),
                 tuple(d["signals"]["inputs"]), tuple(d["signals"]["outputs"]),
@@ -150,8 +212,17 @@ def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
                 covariance=p.get("covariance"), noise_variance=d.get("noise_variance"),
                 settings=d.get("settings") or {})
         if kind == "greybox":
+            for key in ("estimates", "std_errors"):
+                if not isinstance(d.get(key), Mapping):
+                    raise ModelFileError(f"{key}: expected a table of numbers, got {_short(d.get(key))}")
+                for name, value in d[key].items():
+                    _finite_array(f"{key}.{name}", value)
             return GreyBoxModel(params_from_dict(d["plant_parameters"], source=source),
                                 d["estimates"], d["std_errors"], d["correlation"], d.get("settings") or {})
+    except ModelFileError as exc:
+        if str(exc).startswith(f"{source}:"):
+            raise
+        raise ModelFileError(f"{source}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, IdentificationError):
             raise
@@ -182,14 +253,11 @@ def save_model(path: str | Path, model, *, experiments: Sequence[Experiment] | N
 def load_model(path: str | Path):
     """Read a model file; raises :class:`ModelFileError` for anything but a valid one."""
     p = Path(path)
-    try:
-        text = p.read_text("utf-8")
-    except FileNotFoundError:
-        raise ModelFileError(f"{p}: model file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelFileError(f"{p}: cannot read ({exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ModelFileError(f"{p}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    if not p.exists() and not p.is_symlink():
+        raise ModelFileError(f"{p}: model file not found")
+    data = read_json(p, what="model file", error=ModelFileError, finite=False)
+    bad = first_non_finite(data)
+    if bad is not None:
+        raise ModelFileError(f"{p}: {bad[0]}: expected a finite number, got {bad[1]} (NaN and "
+                             f"Infinity are not JSON; a missing value is null)")
     return model_from_dict(data, source=str(p))

@@ -52,6 +52,7 @@ from scipy.signal import lfilter
 from tlw.identify.experiment import (Experiment, IdentificationError, check_same_signals,
                                      integer_setting)
 from tlw.identify.models import LinearModel
+from tlw.identify.threads import single_blas_thread
 
 __all__ = ["OutputError", "IdentificationWarning", "steiglitz_mcbride", "stabilise"]
 
@@ -111,7 +112,7 @@ def subspace_denominator(exps, n: int) -> np.ndarray | None:
 
 
 def stabilise(f: np.ndarray) -> np.ndarray:
-    """Coefficients ``[f_1 .. f_nf]`` of ``F(q)`` with roots outside the unit circle reflected
+    """Coefficients ``f = [f_1 .. f_nf]`` of ``F(q)`` with roots outside the unit circle reflected
     to ``1 / conj(z)`` (same frequency-response magnitude shape, stable)."""
     f = np.asarray(f, float)
     if f.size == 0:
@@ -172,7 +173,10 @@ def steiglitz_mcbride(experiments, nb: int, nf: int, nk: int = 1, *, n_iteration
 
     Each iteration solves ARX least squares (with a constant per experiment) on ``u / F`` and
     ``y / F``, ``F`` from the previous iteration (the first is plain ARX); unstable roots of
-    ``F`` are reflected into the unit circle. ``b`` has ``nb``, ``f`` ``nf`` coefficients.
+    ``F`` are reflected into the unit circle. ``b`` has ``nb``, ``f`` ``nf`` coefficients;
+    ``nk`` is the input delay [samples]. ``experiments`` are one or a list (one input, one
+    output each); ``n_iterations`` at most, stopping when the coefficients change by less
+    than ``tol``.
     """
     exps = _as_siso(experiments, "Steiglitz-McBride")
     pairs = [(e.u[:, 0], e.y[:, 0]) for e in exps]
@@ -359,8 +363,10 @@ class OutputError:
         return starts
 
     # ------------------------------------------------------------------ fit
+    @single_blas_thread()     # tall, thin solves: threads only spin (identify/threads.py)
     def fit(self, experiments) -> "OutputError":
-        """Estimate from one experiment or a list of them (one input, one output each)."""
+        """Estimate from ``experiments``, one experiment or a list of them (one input, one
+        output each)."""
         nb, nf, nk, lag, discard, n_starts, tol = self._settings()
         exps = _as_siso(experiments, "OutputError")
         self._orders = (nb, nf, nk)

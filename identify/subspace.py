@@ -68,6 +68,7 @@ import scipy.linalg
 
 from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.models import LinearModel
+from tlw.identify.threads import single_blas_thread
 
 __all__ = ["Subspace"]
 
@@ -301,8 +302,9 @@ class Subspace:
         return exps
 
     # ------------------------------------------------------------------ fit
+    @single_blas_thread()     # small SVDs and products: threads only spin (identify/threads.py)
     def fit(self, experiments: Experiment | Sequence[Experiment]) -> "Subspace":
-        """Fit on one experiment or a list of them (same signals and sample time)."""
+        """Fit on ``experiments``, one experiment or a list of them (same signals and sample time)."""
         exps = self._experiments(experiments)
         order, i = self._settings(exps)
         u_all = np.vstack([e.u for e in exps])

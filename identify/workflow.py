@@ -20,7 +20,7 @@ import numpy as np
 
 from tlw.plant.params import PlantParams
 
-from .experiment import Experiment, IdentificationError, read_experiments
+from .experiment import Experiment, IdentificationError
 
 __all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order"]
 

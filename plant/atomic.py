@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -39,7 +40,7 @@ from typing import IO, Any, Union
 from .errors import TlwError
 __all__ = [
     "OutputPathError", "OutputExistsError", "check_output_path", "atomic_write", "atomic_output",
-    "atomic_write_group",
+    "atomic_write_group", "ensure_directory", "remove_stale_temporaries", "temporary_name_pid",
 ]
 
 #: What :func:`atomic_write` accepts as content: bytes, text, a callable that writes to the
@@ -85,7 +86,7 @@ def check_output_path(path: str | os.PathLike[str], *, force: bool = False) -> P
         `path` is a directory, or its directory is missing, not a directory or not writable.
     """
     target = Path(os.fspath(path))
-    if target.is_dir():
+    if target.is_dir() or target.name in ("", ".", ".."):
         raise OutputPathError(f"cannot write {target}: it is a directory")
     if (target.exists() or target.is_symlink()) and not force:
         raise OutputExistsError(_exists_message(target))
@@ -116,6 +117,8 @@ def _umask() -> int:
 def _describe_os_error(target: Path, exc: OSError) -> str:
     parent = target.parent
     if isinstance(exc, FileNotFoundError):
+        if parent.is_dir():
+            return f"cannot write {target}: directory {parent} does not accept new files"
         return f"cannot write {target}: directory {parent} does not exist"
     if isinstance(exc, NotADirectoryError):
         return f"cannot write {target}: {parent} is not a directory"
@@ -127,6 +130,74 @@ def _describe_os_error(target: Path, exc: OSError) -> str:
     return f"cannot write {target}: {reason}"
 
 
+# Temporary files are ``.{target name}.tlw{pid}.{random}.tmp``: the pid tells a later run
+# whether the writer is still alive (a crashed or killed run's files are stale).
+_TMP_TAG = "tlw"
+_TMP_NAME = re.compile(r"^\..+\." + _TMP_TAG + r"(\d+)\.[^.]+\.tmp$")
+
+
+def temporary_name_pid(name: str) -> int | None:
+    """The writer's process id in a temporary file name of this module, None for other names."""
+    match = _TMP_NAME.match(name)
+    return int(match.group(1)) if match else None
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:                 # exists, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_temporaries(directory: str | os.PathLike[str], *,
+                             include_alive: frozenset[int] = frozenset()) -> list[Path]:
+    """Remove the temporary files a crashed or killed writer left in `directory`.
+
+    A temporary file is stale when the process that created it no longer runs, or its pid
+    is in `include_alive` (worker processes this process has just stopped). Other files are
+    never touched. Returns the removed files; a missing directory is no error.
+    """
+    removed = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return removed
+    for entry in entries:
+        pid = temporary_name_pid(entry.name)
+        if pid is None or not entry.is_file(follow_symlinks=False):
+            continue
+        if pid in include_alive or not _alive(pid):
+            try:
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+            except OSError:
+                pass
+    return removed
+
+
+def ensure_directory(path: str | os.PathLike[str]) -> Path:
+    """Create the output directory `path` (and its parents) if needed; OutputPathError (one
+    line) when it cannot be: a file in the way, no permission, a read-only file system."""
+    target = Path(os.fspath(path))
+    if target.exists() and not target.is_dir():
+        raise OutputPathError(f"cannot write into {target}: it is a file, not a directory")
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputPathError(f"cannot create directory {target}: a file is in the way") from None
+    except OSError as exc:
+        raise OutputPathError(f"cannot create directory {target}: "
+                              f"{exc.strerror or type(exc).__name__}") from None
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise OutputPathError(f"cannot write into {target}: directory is not writable")
+    return target
+
+
 class _Pending:
     """A temporary file beside its target, waiting to be renamed onto it."""
 
@@ -136,7 +207,8 @@ class _Pending:
         self.target = target
         self.owned = False                      # True while the temporary file is ours
         try:
-            fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.",
+            fd, name = tempfile.mkstemp(dir=target.parent,
+                                        prefix=f".{target.name}.{_TMP_TAG}{os.getpid()}.",
                                         suffix=".tmp")
         except OSError as exc:
             raise OutputPathError(_describe_os_error(target, exc)) from exc

@@ -12,13 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write_group, check_output_path
+from .atomic import OutputPathError, atomic_write_group, check_output_path, ensure_directory
+from .errors import SignalError
+from .limits import check_samples
 from .experiments import default_excitation, run_experiment
 from .fig3 import fig3_stroke_rate_m_per_s, fig3_table, fig3_traverse_time_s, plot_fig3
 from .paper_figures import plot_fig5, plot_fig6, step_response_summary, step_response_table
 from .params import PlantParams
 from .plots import figure_png, plot_stand_frame
-from .standdata import write_stand_csv
+from .standdata import stand_csv_content
 
 __all__ = ["write_fig3", "write_fig56", "write_experiment", "write_sliding_experiment",
            "write_examples", "EXAMPLE_SET", "SMALL_SIGNAL_SET"]
@@ -49,7 +51,7 @@ def write_fig3(params: PlantParams, out_dir: Path, *, force: bool = False) -> di
         "files": [str(p) for p in files],
     }
     contents = [figure_png(plot_fig3(table)), _csv_text(table), _json_text(summary)]
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_directory(out_dir)
     atomic_write_group(dict(zip(files, contents)), force=force)
     return summary
 
@@ -65,9 +67,30 @@ def write_fig56(params: PlantParams, out_dir: Path, *, command_V: float = 10.0,
                "files": [str(p) for p in paths]}
     contents = [figure_png(plot_fig5(table)), figure_png(plot_fig6(table)), _csv_text(table),
                 _json_text(summary)]
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_directory(out_dir)
     atomic_write_group(dict(zip(paths, contents)), force=force)
     return summary
+
+
+def _record_paths(csv_path, plot: bool, force: bool) -> tuple[Path, Path | None]:
+    """The CSV target and the plot beside it; refused before any work when the CSV does not
+    end in .csv (the plot would share a path with it) or a target may not be written."""
+    csv_path = Path(csv_path)
+    if csv_path.suffix.lower() != ".csv":
+        raise OutputPathError(f"cannot write {csv_path}: stand data is written as CSV; expected "
+                              f"a file name ending in .csv (the plot goes beside it, .png)")
+    png_path = csv_path.with_suffix(".png") if plot else None
+    for path in (csv_path, png_path) if plot else (csv_path,):
+        check_output_path(path, force=force)
+    return csv_path, png_path
+
+
+def _write_record(data, csv_path: Path, png_path: Path | None, title: str, force: bool) -> list[str]:
+    """The CSV and its plot as one group: both or neither."""
+    outputs = {csv_path: stand_csv_content(data)}
+    if png_path is not None:
+        outputs[png_path] = figure_png(plot_stand_frame(data.frame, title))
+    return [str(p) for p in atomic_write_group(outputs, force=force)]
 
 
 def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_path: Path, *,
@@ -75,21 +98,16 @@ def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_pa
                      sample_rate_Hz: float | None = None, noise: bool = True, force: bool = False,
                      plot: bool = True, **overrides) -> dict:
     """Simulate one stand experiment; write its stand-data CSV and a plot beside it (.png)."""
-    csv_path = Path(csv_path)
-    png_path = csv_path.with_suffix(".png")
-    for path in (csv_path, png_path) if plot else (csv_path,):
-        check_output_path(path, force=force)
+    csv_path, png_path = _record_paths(csv_path, plot, force)
     rate = params.stand.sample_rate_Hz if sample_rate_Hz is None else sample_rate_Hz
+    if rate > 0 and duration_s > 0:
+        check_samples(duration_s, rate, error=SignalError, where="--duration/--sample-rate")
     excitation = default_excitation(signal, duration_s, seed=seed, sample_rate_Hz=rate,
                                     command_max_V=params.valve.command_max_V, **overrides)
     data, result = run_experiment(params, excitation, seed=seed, initial_stroke_m=initial_stroke_m,
                                   noise=noise)
-    write_stand_csv(csv_path, data, force=force)
-    files = [str(csv_path)]
-    if plot:
-        title = f"{signal}, seed {seed}, payload {params.load.payload_kg:g} kg"
-        atomic_write_group({png_path: figure_png(plot_stand_frame(data.frame, title))}, force=force)
-        files.append(str(png_path))
+    title = f"{signal}, seed {seed}, payload {params.load.payload_kg:g} kg"
+    files = _write_record(data, csv_path, png_path, title, force)
     return {"signal": signal, "seed": seed, "samples": int(len(data.frame)),
             "sample_rate_Hz": rate, "payload_kg": params.load.payload_kg,
             "stroke_min_m": float(np.min(result.stroke_m)), "stroke_max_m": float(np.max(result.stroke_m)),
@@ -102,19 +120,16 @@ def write_sliding_experiment(params: PlantParams, settings, csv_path: Path, *, s
     """Simulate a small-signal experiment about a constant speed
     (:func:`~tlw.plant.small_signal.sliding_experiment`); write its stand-data CSV and a plot."""
     from .small_signal import sliding_experiment
-    csv_path = Path(csv_path)
-    png_path = csv_path.with_suffix(".png")
-    for path in (csv_path, png_path) if plot else (csv_path,):
-        check_output_path(path, force=force)
+    csv_path, png_path = _record_paths(csv_path, plot, force)
+    duration_s = float(settings.period_s) * (int(settings.periods) + 1)   # with the run-in
+    if duration_s > 0:
+        check_samples(duration_s, params.stand.sample_rate_Hz, error=SignalError,
+                      where="--period/--periods")
     data = sliding_experiment(params, settings, seed=seed, noise=noise)
-    write_stand_csv(csv_path, data, force=force)
-    files = [str(csv_path)]
     op = data.metadata["small_signal"]["operating_point"]
-    if plot:
-        title = (f"sliding at {op['command_bias_V']:+.2f} V ({op['stroke_rate_m_per_s'] * 1e3:+.1f} mm/s), "
-                 f"payload {params.load.payload_kg:g} kg")
-        atomic_write_group({png_path: figure_png(plot_stand_frame(data.frame, title))}, force=force)
-        files.append(str(png_path))
+    title = (f"sliding at {op['command_bias_V']:+.2f} V ({op['stroke_rate_m_per_s'] * 1e3:+.1f} mm/s), "
+             f"payload {params.load.payload_kg:g} kg")
+    files = _write_record(data, csv_path, png_path, title, force)
     stroke = data.frame["stroke_m"].to_numpy()
     return {"signal": "sliding multisine", "seed": seed, "samples": int(len(data.frame)),
             "operating_point": op, "excitation": data.metadata["small_signal"]["excitation"],
@@ -143,7 +158,7 @@ EXAMPLE_DURATION_S = 10.0
 
 def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -> list[str]:
     """Regenerate the example experiments of ``data/`` (the command is ``tlw examples``)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_directory(out_dir)
     targets = [out_dir / f"{signal}_payload{int(m)}kg.csv" for signal, m in EXAMPLE_SET]
     for path in targets:
         check_output_path(path, force=force)

@@ -74,7 +74,17 @@ class _Section:
 
 @dataclass(frozen=True)
 class Geometry(_Section):
-    """Link lengths and stroke range of Fig. 2 [m, rad]."""
+    """Link lengths and stroke range of Fig. 2 [m, rad].
+
+    Attributes
+    ----------
+    l_ac_m, l_bc_m, l_cd_m : float
+        Lengths l_AC (frame), l_BC (lever of the cylinder about C) and l_CD (link) [m].
+    tau_rad : float
+        Angle tau of Fig. 2 [rad].
+    stroke_min_m, stroke_max_m : float
+        Shortest and longest pin-to-pin length S_AB of the cylinder [m].
+    """
 
     l_ac_m: float = _q()
     l_bc_m: float = _q()
@@ -108,7 +118,25 @@ class Geometry(_Section):
 
 @dataclass(frozen=True)
 class Cylinder(_Section):
-    """Differential cylinder AB: areas, inflated mass, friction, leakage, end stops (eq 27-29)."""
+    """Differential cylinder AB: areas, inflated mass, friction, leakage, end stops (eq 27-29).
+
+    Attributes
+    ----------
+    area_1_m2, area_2_m2 : float
+        Piston-side area A_1 and rod-side area A_2 [m^2] (A_2 <= A_1).
+    piston_mass_kg : float
+        Inflated mass I_s on the piston [kg].
+    viscous_friction_N_s_per_m : float
+        Viscous friction coefficient R_s [N s/m].
+    coulomb_friction_N : float
+        Coulomb friction force SE_q [N], regularised as SE_q tanh(v / v_c).
+    coulomb_velocity_m_per_s : float
+        Regularisation velocity v_c of the Coulomb friction [m/s].
+    leakage_resistance_Pa_s_per_m3 : float
+        Internal (piston seal) leakage resistance R_l [Pa s/m^3].
+    stop_stiffness_N_per_m, stop_damping_N_s_per_m : float
+        Stiffness [N/m] and damping [N s/m] of the penalty contact at the stroke ends.
+    """
 
     area_1_m2: float = _q()
     area_2_m2: float = _q()
@@ -130,7 +158,21 @@ class Cylinder(_Section):
 
 @dataclass(frozen=True)
 class Chambers(_Section):
-    """Hydraulic capacities of the two chambers (eqs 27-28) and the cavitation scale."""
+    """Hydraulic capacities of the two chambers (eqs 27-28) and the cavitation scale.
+
+    Attributes
+    ----------
+    capacity_model : {"constant", "stroke"}
+        Constant capacities C_1, C_2 as in the paper, or C_i = (V_dead,i + A_i x_i) / beta.
+    capacity_1_m3_per_Pa, capacity_2_m3_per_Pa : float
+        Hydraulic capacities C_1, C_2 of the chambers of the "constant" model [m^3/Pa].
+    bulk_modulus_Pa : float
+        Effective bulk modulus beta of the oil with hoses [Pa].
+    dead_volume_1_m3, dead_volume_2_m3 : float
+        Dead volumes V_dead,1, V_dead,2 of the "stroke" model [m^3].
+    gas_release_pressure_Pa : float
+        Absolute pressure below which the effective bulk modulus falls (cavitation) [Pa].
+    """
 
     capacity_model: str = _q(None, ("constant", "stroke"))
     capacity_1_m3_per_Pa: float = _q()
@@ -144,7 +186,17 @@ class Chambers(_Section):
 
 @dataclass(frozen=True)
 class Link(_Section):
-    """Link CD: inflated inertia about C, joint friction, gravity moment (eq 30)."""
+    """Link CD: inflated inertia about C, joint friction, gravity moment (eq 30).
+
+    Attributes
+    ----------
+    inertia_kg_m2 : float
+        Inflated moment of inertia I_0 of link CD about C [kg m^2].
+    joint_friction_N_m_s : float
+        Viscous joint friction R_b [N m s].
+    gravity_moment_N_m : float
+        Gravity and external load moment SE_g, resisting lifting [N m].
+    """
 
     inertia_kg_m2: float = _q()
     joint_friction_N_m_s: float = _q(_NONNEG)
@@ -154,7 +206,15 @@ class Link(_Section):
 
 @dataclass(frozen=True)
 class Load(_Section):
-    """Payload at the end point D and an external force on the rod (the robustness knobs)."""
+    """Payload at the end point D and an external force on the rod (the robustness knobs).
+
+    Attributes
+    ----------
+    payload_kg : float
+        Payload at the end point D [kg].
+    external_force_N : float
+        External force on the piston rod, positive against extension [N].
+    """
 
     payload_kg: float = _q(_NONNEG)
     external_force_N: float = _q(None)
@@ -164,7 +224,31 @@ class Load(_Section):
 @dataclass(frozen=True)
 class Valve(_Section):
     """Proportional valve as a bridge of four orifices (eqs 23-24). Edges: 1 P->A, 2 A->T,
-    3 P->B, 4 B->T; a positive command opens 1 and 4 (extension, lifting)."""
+    3 P->B, 4 B->T; a positive command opens 1 and 4 (extension, lifting).
+
+    Attributes
+    ----------
+    command_max_V : float
+        Command range +-command_max_V [V].
+    dead_zone_V : float
+        Half-width of the amplifier's zone of insensitivity [V].
+    open_resistance_1_Pa_s2_per_m6, open_resistance_2_Pa_s2_per_m6 : float
+        Full-opening resistances R_1 (P->A) and R_2 (A->T) of eq 24 [Pa s^2/m^6].
+    open_resistance_3_Pa_s2_per_m6, open_resistance_4_Pa_s2_per_m6 : float
+        Full-opening resistances R_3 (P->B) and R_4 (B->T) of eq 24 [Pa s^2/m^6].
+    leakage_resistance_Pa_s_per_m3 : float
+        Laminar leakage resistance of a closed edge [Pa s/m^3].
+    transition_pressure_Pa : float
+        Pressure drop dp_t of the laminar-turbulent transition of the orifice law [Pa].
+    discharge_coefficient : float
+        Discharge coefficient mu of the orifices, in (0, 1].
+    spool_model : {"none", "first", "second"}
+        Spool dynamics: none (opening proportional to the command), first or second order.
+    spool_time_constant_s : float
+        Time constant of the first-order spool [s].
+    spool_natural_frequency_rad_per_s, spool_damping_ratio : float
+        Natural frequency [rad/s] and damping ratio of the second-order spool.
+    """
 
     command_max_V: float = _q()
     dead_zone_V: float = _q(_NONNEG)
@@ -199,7 +283,13 @@ class Valve(_Section):
 
 @dataclass(frozen=True)
 class Pipes(_Section):
-    """Laminar line resistances between valve and cylinder (eqs 25-26)."""
+    """Laminar line resistances between valve and cylinder (eqs 25-26).
+
+    Attributes
+    ----------
+    resistance_1_Pa_s_per_m3, resistance_2_Pa_s_per_m3 : float
+        Line resistances R_p1 (valve to chamber 1) and R_p2 (valve to chamber 2) [Pa s/m^3].
+    """
 
     resistance_1_Pa_s_per_m3: float = _q(_NONNEG)
     resistance_2_Pa_s_per_m3: float = _q(_NONNEG)
@@ -208,7 +298,15 @@ class Pipes(_Section):
 
 @dataclass(frozen=True)
 class Supply(_Section):
-    """Supply and tank pressures (gauge) and the atmosphere that makes them absolute."""
+    """Supply and tank pressures (gauge) and the atmosphere that makes them absolute.
+
+    Attributes
+    ----------
+    supply_pressure_Pa, tank_pressure_Pa : float
+        Supply pressure p and tank pressure, gauge [Pa].
+    atmospheric_pressure_Pa : float
+        Atmospheric pressure, added to gauge pressures to make them absolute [Pa].
+    """
 
     supply_pressure_Pa: float = _q()
     tank_pressure_Pa: float = _q(None)
@@ -228,7 +326,13 @@ class Supply(_Section):
 
 @dataclass(frozen=True)
 class Fluid(_Section):
-    """Hydraulic oil."""
+    """Hydraulic oil.
+
+    Attributes
+    ----------
+    density_kg_per_m3 : float
+        Density of the oil [kg/m^3].
+    """
 
     density_kg_per_m3: float = _q()
     _section = "fluid"
@@ -236,7 +340,21 @@ class Fluid(_Section):
 
 @dataclass(frozen=True)
 class Stand(_Section):
-    """The test stand's measurement chain (Sec. 4, Fig. 7)."""
+    """The test stand's measurement chain (Sec. 4, Fig. 7).
+
+    Attributes
+    ----------
+    sample_rate_Hz : float
+        Sample rate of the recorder [Hz].
+    position_quantum_m, position_noise_m : float
+        Resolution and noise (1 sigma) of the position converter [m].
+    pressure_quantum_Pa, pressure_noise_Pa : float
+        Recorded resolution and noise (1 sigma) of the pressure transducers [Pa].
+    force_quantum_N, force_noise_N : float
+        Recorded resolution and noise (1 sigma) of the load cell [N].
+    command_quantum_V : float
+        Resolution of the command DAC [V].
+    """
 
     sample_rate_Hz: float = _q()
     position_quantum_m: float = _q()
@@ -258,7 +376,15 @@ _SECTIONS = {
 
 @dataclass(frozen=True)
 class PlantParams:
-    """The whole parameter set; build with :func:`load_params` or :func:`params_from_dict`."""
+    """The whole parameter set; build with :func:`load_params` or :func:`params_from_dict`.
+
+    Attributes
+    ----------
+    geometry, cylinder, chambers, link, load, valve, pipes, supply, fluid, stand : section
+        The sections, of the classes of the same names (:class:`Geometry`, ...).
+    source : str
+        Where the set came from (file name), for messages and metadata.
+    """
 
     geometry: Geometry
     cylinder: Cylinder
@@ -296,14 +422,16 @@ class PlantParams:
 
     def with_load(self, *, payload_kg: float | None = None,
                   external_force_N: float | None = None) -> "PlantParams":
-        """A copy with another payload at D [kg] and/or external rod force [N]."""
+        """A copy with another payload at D ``payload_kg`` [kg] and/or external rod force
+        ``external_force_N`` [N]; ``None`` keeps the current value."""
         values = {k: v for k, v in (("payload_kg", payload_kg), ("external_force_N", external_force_N))
                   if v is not None}
         return self.replace("load", **values)
 
 
 def params_from_dict(data: dict, source: str = "<dict>") -> PlantParams:
-    """Build a validated :class:`PlantParams` from a nested mapping (the TOML's layout)."""
+    """Build a validated :class:`PlantParams` from a nested mapping ``data`` (the TOML's
+    layout); ``source`` names it in messages and becomes :attr:`PlantParams.source`."""
     if not isinstance(data, dict):
         raise ParameterError(f"{source}: expected a table of sections, got {type(data).__name__}")
     unknown = sorted(set(data) - set(_SECTIONS))
@@ -332,12 +460,13 @@ def params_from_dict(data: dict, source: str = "<dict>") -> PlantParams:
 
 
 def params_to_dict(params: PlantParams) -> dict:
-    """The nested mapping :func:`params_from_dict` reads (for JSON metadata and model files)."""
+    """The nested mapping :func:`params_from_dict` reads, of ``params`` (for JSON metadata and
+    model files)."""
     return {name: dataclasses.asdict(getattr(params, name)) for name in _SECTIONS}
 
 
 def load_params(path: str | Path | None = None) -> PlantParams:
-    """Load a parameter file; ``None`` gives the paper's default set.
+    """Load the parameter file ``path`` (TOML); ``None`` gives the paper's default set.
 
     Raises :class:`ParameterError` for a missing, unreadable or invalid file.
     """

@@ -48,6 +48,7 @@ import pandas as pd
 from .atomic import atomic_write
 from .errors import StandDataError
 from .floatfmt import csv_rows as _csv_rows
+from .limits import MAX_CSV_BYTES, check_input_file
 from .standdata_checks import (
     _check_names, _check_samples, _Dialect, _FilePlaces, _FramePlaces, _freeze, _metadata_json,
     _parse, _rate_from_metadata, _thaw,
@@ -314,7 +315,7 @@ def _read_tlw(path: Path, lines: list[str], resample: str | None, rtol: float) -
         raise StandDataError(f"{path} line 3: expected the header line of column names, got "
                              f"the comment {_short(lines[2])!r}")
     names = _check_names([n.strip() for n in lines[2].split(",")], f"{path} line 3")
-    dialect = _Dialect(skip=_HEADER_LINE)
+    dialect = _Dialect(skip=_HEADER_LINE, quoting=False)
     places = _FilePlaces(path, dialect, names, tuple(range(len(names))), len(names),
                          f"{path} line 2")
     values = _parse(path, places, names=list(range(len(names))))
@@ -426,14 +427,15 @@ def read_stand_csv(path: str | os.PathLike[str], *, mapping: ColumnMapping | Non
         raise ValueError(f"sampling_rtol: expected a number in [0, 1), got {sampling_rtol!r}")
     if mapping is not None and not isinstance(mapping, ColumnMapping):
         raise TypeError(f"mapping: expected a ColumnMapping, got {type(mapping).__name__}")
-    p = Path(os.fspath(path))
+    p = check_input_file(path, MAX_CSV_BYTES, what="stand-data file", error=StandDataError)
     encoding = "utf-8" if mapping is None else mapping.encoding
     lines = _first_lines(p, _HEADER_LINE, encoding)
     if mapping is not None:
         return _read_foreign(p, lines, mapping, resample, float(sampling_rtol))
     if not lines[0].startswith("#"):
         raise StandDataError(f"{p} line 1: expected {_FORMAT_LINE!r}, got {_short(lines[0])!r}; "
-                             "a CSV from another stand needs mapping=ColumnMapping(...)")
+                             "a CSV from another stand needs a column mapping (tlw identify --mapping "
+                             "FILE.toml; mapping=ColumnMapping(...) in Python)")
     return _read_tlw(p, lines, resample, float(sampling_rtol))
 
 
@@ -467,6 +469,12 @@ def write_stand_csv(path: str | os.PathLike[str], data: StandData, *,
     OutputPathError
         The directory is missing or not writable.
     """
+    return atomic_write(path, stand_csv_content(data), force=force)
+
+
+def stand_csv_content(data: StandData):
+    """``(write_fn, "wb")`` writing `data` in the stand-data format, for
+    :func:`~tlw.plant.atomic.atomic_write_group` (a record written together with its plot)."""
     if not isinstance(data, StandData):
         raise TypeError(f"data: expected StandData, got {type(data).__name__}")
     head = (f"{_FORMAT_LINE}\n{_METADATA_PREFIX} {_metadata_json(data.metadata)}\n"
@@ -478,4 +486,4 @@ def write_stand_csv(path: str | os.PathLike[str], data: StandData, *,
         for chunk in _csv_rows(values):
             f.write(chunk)
 
-    return atomic_write(path, write, force=force, mode="wb")
+    return write, "wb"

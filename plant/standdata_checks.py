@@ -207,6 +207,7 @@ class _Dialect:
     decimal: str = "."
     comment: str | None = None
     encoding: str = "utf-8"
+    quoting: bool = True            # False: a quote is an error (the tlw format never quotes)
 
 
 def _data_lines(path: Path, dialect: _Dialect) -> Iterator[tuple[int, str]]:
@@ -224,7 +225,7 @@ def _data_lines(path: Path, dialect: _Dialect) -> Iterator[tuple[int, str]]:
 
 
 def _fields(text: str, dialect: _Dialect) -> list[str]:
-    if '"' in text:
+    if '"' in text and dialect.quoting:
         return next(csv.reader([text], delimiter=dialect.delimiter))
     return text.split(dialect.delimiter)
 
@@ -285,6 +286,9 @@ def _first_bad_cell(places: _FilePlaces, start: int = 0) -> str | None:
         for name, pos in zip(places.names, places.positions):
             raw = fields[pos]
             cell = raw.strip()
+            if not dialect.quoting and '"' in cell:
+                return (f"{where} column {name!r}: expected a number, got the quoted field "
+                        f"{raw!r} (stand data is never quoted)")
             if dialect.decimal != ".":
                 cell = cell.replace(dialect.decimal, ".")
             if _NUMBER.fullmatch(cell):
@@ -305,7 +309,8 @@ def _read_options(places: _FilePlaces, options: dict[str, Any]) -> dict[str, Any
     d = places.dialect
     return dict(sep=d.delimiter, decimal=d.decimal, comment=d.comment, encoding=d.encoding,
                 skiprows=d.skip, header=None, index_col=False, dtype=np.float64, engine="c",
-                na_filter=False, skip_blank_lines=True, **_PANDAS_FLOAT, **options)
+                na_filter=False, skip_blank_lines=True,
+                quoting=csv.QUOTE_MINIMAL if d.quoting else csv.QUOTE_NONE, **_PANDAS_FLOAT, **options)
 
 
 def _failing_chunk_start(path: Path, kwargs: dict[str, Any]) -> int:

@@ -15,6 +15,13 @@ in-process, pool and Dask runs give identical tables.
 
 The design model travels to the workers as a cloudpickle blob (python-control's systems hold
 lambdas that plain pickle refuses).
+
+Local worker processes die with the process that started them: on Linux the kernel sends them
+SIGKILL when it exits (``prctl(PR_SET_PDEATHSIG)``), elsewhere a watchdog thread in each
+worker notices that its parent has gone. An interrupted study (Ctrl-C, SIGTERM) stops its
+workers at once and removes their temporary files; the finished runs stay for a resume.
+A Dask scheduler address is checked (``tcp://host:port``) and connected to with a short
+timeout (:data:`CONNECT_TIMEOUT_S`), so that a wrong address fails in one line.
 """
 
 from __future__ import annotations
@@ -24,6 +31,8 @@ import hashlib
 import json
 import math
 import os
+import re
+import socket
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -40,15 +49,16 @@ from tlw.design.plant_model import DesignModel
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import inflated_mass_kg
 from tlw.design.verdict import judge
-from tlw.plant.atomic import atomic_write
+from tlw.plant.atomic import atomic_write, remove_stale_temporaries
 from tlw.plant.params import params_to_dict
 
 from .scenarios import ScenarioSpec, StudyError, plant_for
 from .verdicts import diverged_row, verdict_row
+from .workers import die_with_parent
 
 __all__ = ["FORMAT", "TRACE_POINTS", "METRIC_COLUMNS", "TaskContext", "Task", "Simulated",
            "ProgressBar", "model_token", "simulate", "run_task", "execute", "read_record",
-           "design_controller"]
+           "design_controller", "CONNECT_TIMEOUT_S", "check_scheduler_address", "connect_scheduler"]
 
 FORMAT = "tlw-study-run"
 #: Most samples kept of a trace (every k-th sample; plots need no more).
@@ -259,24 +269,97 @@ def _run_local(tasks, ctx, bar):
         bar.update()
 
 
-def _run_pool(tasks, ctx, bar, n_workers):
-    with ProcessPoolExecutor(max_workers=n_workers) as pool:
-        futures = [pool.submit(run_task, task, ctx) for task in tasks]
+def _stop_workers(pool: ProcessPoolExecutor, directories) -> None:
+    """Kill the pool's workers now and remove the temporary files they leave."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    for proc in processes:
         try:
-            for fut in as_completed(futures):
-                fut.result()
-                bar.update()
-        except BaseException:
-            # the finished runs stay on disk (a rerun resumes); drop the queued ones
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+            proc.kill()
+        except (OSError, ValueError, AttributeError):
+            pass
+    for proc in processes:
+        try:
+            proc.join(5)
+        except (OSError, ValueError, AttributeError):
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
+    pids = frozenset(p.pid for p in processes if p.pid is not None)
+    for directory in directories:
+        remove_stale_temporaries(directory, include_alive=pids)
+
+
+def _run_pool(tasks, ctx, bar, n_workers):
+    directories = sorted({str(Path(t.path).parent) for t in tasks})
+    pool = ProcessPoolExecutor(max_workers=n_workers, initializer=die_with_parent,
+                               initargs=(os.getpid(),))
+    try:
+        futures = [pool.submit(run_task, task, ctx) for task in tasks]
+        for fut in as_completed(futures):
+            fut.result()
+            bar.update()
+    except KeyboardInterrupt:
+        # Ctrl-C or SIGTERM: stop at once; the finished runs stay on disk (a rerun resumes)
+        _stop_workers(pool, directories)
+        raise
+    except BaseException:
+        # a failed task: let the running ones finish (their runs are kept), drop the queued ones
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+#: Seconds to reach a Dask scheduler and to get its greeting.
+CONNECT_TIMEOUT_S = 5.0
+_ADDRESS = re.compile(r"(?P<scheme>tcp|tls)://(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})")
+
+
+def check_scheduler_address(address: str) -> tuple[str, int]:
+    """(host, port) of a ``tcp://host:port`` (or ``tls://``) scheduler address; StudyError
+    otherwise."""
+    match = _ADDRESS.fullmatch(str(address).strip())
+    if match is None or not 0 < int(match.group("port")) < 65536:
+        raise StudyError(f"--scheduler: expected an address tcp://HOST:PORT (e.g. "
+                         f"tcp://127.0.0.1:8786), got {address!r}")
+    return match.group("host").strip("[]"), int(match.group("port"))
+
+
+def _probe(address: str, timeout_s: float) -> None:
+    """Reach the scheduler and wait for the first bytes of its handshake (a Dask server
+    speaks first), so that a closed port or another service fails within `timeout_s`."""
+    host, port = check_scheduler_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            if address.startswith("tls://"):
+                return                        # encrypted: the client's own timeout applies
+            sock.settimeout(timeout_s)
+            if not sock.recv(1):
+                raise StudyError(f"--scheduler: {address} closed the connection; not a Dask "
+                                 f"scheduler?")
+    except socket.timeout:
+        raise StudyError(f"--scheduler: {address} did not answer as a Dask scheduler within "
+                         f"{timeout_s:g} s") from None
+    except OSError as exc:
+        raise StudyError(f"--scheduler: cannot connect to {address}: "
+                         f"{exc.strerror or exc}") from None
+
+
+def connect_scheduler(address: str, timeout_s: float = CONNECT_TIMEOUT_S):
+    """A dask.distributed Client of the scheduler at `address`, or StudyError in one line
+    within about `timeout_s` (bad address, nothing listening, not a scheduler)."""
+    _probe(address, timeout_s)
+    from dask.distributed import Client
+    try:
+        return Client(address, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise StudyError(f"--scheduler: cannot connect to {address}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
 
 
 def _run_dask(tasks, ctx, bar, scheduler):
     # dask.distributed is imported only for a study on a cluster (its import takes ~1 s).
     from dask.distributed import Client
     from dask.distributed import as_completed as dask_completed
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    client = scheduler if isinstance(scheduler, Client) else connect_scheduler(scheduler)
     try:
         shared = client.scatter(ctx, broadcast=True)
         futures = client.map(run_task, tasks, ctx=shared, pure=False)

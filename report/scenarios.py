@@ -26,7 +26,6 @@ the nominal one (the nominal scenario's own seed) is the CRC-32 of ``"{seed}:{sc
 from __future__ import annotations
 
 import itertools
-import tomllib
 import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -40,12 +39,13 @@ from tlw.design.evaluate import DEFAULT_SCENARIO
 from tlw.design.runner import Scenario
 from tlw.design.sweeps import load_mass_variants
 from tlw.identify.greybox_params import apply_to_params, resolve_free
+from tlw.plant.limits import read_toml
 from tlw.plant.params import PlantParams
 
 from .errors import StudyError
 from .identified import IdentifiedDistribution
 
-__all__ = ["StudyError", "RANGE_KEYS", "MAX_VARIED", "DEFAULT_RANGES", "StudyDefinition",
+__all__ = ["StudyError", "RANGE_KEYS", "MAX_VARIED", "MAX_SCENARIOS", "DEFAULT_RANGES", "StudyDefinition",
            "ScenarioSpec", "scenarios", "identified_distribution", "plant_for"]
 
 #: The quantities a study may vary [unit in the name]. ``mass_factor`` scales the inflated
@@ -58,6 +58,9 @@ RANGE_KEYS = ("mass_factor", "external_force_N", "supply_pressure_Pa", "supply_f
               "noise_scale")
 #: Most quantities varied at once (2**6 = 64 corners).
 MAX_VARIED = 6
+#: Most scenarios of one study (nominal, corners, grid and Monte Carlo together); each is one
+#: closed-loop run per controller on the nonlinear plant, about a second each.
+MAX_SCENARIOS = 100_000
 #: Ranges of a definition that names none: 2**5 = 32 corners.
 DEFAULT_RANGES = MappingProxyType({
     "mass_factor": (0.5, 2.0), "external_force_N": (-1000.0, 1000.0),
@@ -81,6 +84,28 @@ def _count(where: str, v, low: int) -> int:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
         raise StudyError(f"{where}: expected an integer >= {low}, got {v!r}")
     return int(v)
+
+
+_SCENARIO_TYPES = {f.name: str(f.type) for f in fields(Scenario)}
+
+
+def _check_scenario_value(key: str, value) -> None:
+    """A scenario setting of the type its field declares (a number, a flag, or null)."""
+    kind = _SCENARIO_TYPES.get(key, "")
+    if value is None:
+        if "None" not in kind:
+            raise StudyError(f"scenario.{key}: expected a value, got none")
+        return
+    if kind.startswith("bool"):
+        if not isinstance(value, bool):
+            raise StudyError(f"scenario.{key}: expected true or false, got {value!r}")
+    elif kind.startswith(("float", "int")):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise StudyError(f"scenario.{key}: expected a number, got {value!r}")
+        if kind.startswith("int") and not isinstance(value, int):
+            raise StudyError(f"scenario.{key}: expected an integer, got {value!r}")
+        if not np.isfinite(value):
+            raise StudyError(f"scenario.{key}: expected a finite number, got {value!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,7 +158,8 @@ class StudyDefinition:
         for key, value in dict(self.ranges).items():
             if key not in RANGE_KEYS:
                 raise StudyError(f"ranges: unknown quantity {key!r}; expected some of {list(RANGE_KEYS)}")
-            if isinstance(value, (str, bytes)) or len(value) != 2:
+            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) \
+                    or len(value) != 2:
                 raise StudyError(f"ranges.{key}: expected [lo, hi], got {value!r}")
             lo, hi = (_number(f"ranges.{key}", v) for v in value)
             if lo > hi:
@@ -157,6 +183,14 @@ class StudyDefinition:
             grid[key] = _count(f"grid.{key}", n, 2)
         object.__setattr__(self, "grid", MappingProxyType(grid))
         object.__setattr__(self, "n_montecarlo", _count("n_montecarlo", self.n_montecarlo, 0))
+        n_grid = 1
+        for n in grid.values():
+            n_grid *= n
+        total = 1 + 2 ** len(varied) + (n_grid if grid else 0) + self.n_montecarlo
+        if total > MAX_SCENARIOS:
+            raise StudyError(f"study: {total:,} scenarios (grid {n_grid if grid else 0:,}, "
+                             f"n_montecarlo {self.n_montecarlo:,}) is more than the "
+                             f"{MAX_SCENARIOS:,} one study may run; use fewer grid points or draws")
         object.__setattr__(self, "seed", _count("seed", self.seed, 0))
         if self.model_file is not None:
             object.__setattr__(self, "model_file", str(self.model_file))
@@ -188,10 +222,12 @@ class StudyDefinition:
                     raise StudyError(f"scenario: unknown key {key!r}; expected some of {list(_SCENARIO_KEYS)}")
             base = cls().scenario.settings()
             base.pop("reference")
+            for key, value in table.items():
+                _check_scenario_value(key, value)
             try:
                 kwargs["scenario"] = Scenario(**{**base, **table})
-            except ValueError as exc:
-                raise StudyError(str(exc)) from None
+            except (ValueError, TypeError) as exc:
+                raise StudyError(f"scenario: {exc}") from None
         if "controllers" in kwargs and not isinstance(kwargs["controllers"], str):
             kwargs["controllers"] = tuple(kwargs["controllers"])
         return cls(**kwargs)
@@ -201,13 +237,7 @@ class StudyDefinition:
         """From a TOML file (its top level, or its ``[study]`` table) or an already parsed dict."""
         if isinstance(source, Mapping):
             return cls.from_dict(source)
-        try:
-            with open(source, "rb") as fh:
-                data = tomllib.load(fh)
-        except OSError as exc:
-            raise StudyError(f"{source}: cannot read the study definition ({exc.strerror})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise StudyError(f"{source}: not valid TOML ({exc})") from None
+        data = read_toml(source, what="study definition", error=StudyError)
         return cls.from_dict(data.get("study", data) if isinstance(data.get("study"), Mapping) else data)
 
     def to_dict(self) -> dict[str, Any]:

@@ -33,7 +33,6 @@ summary says ``"n/a"``. An unknown key is an error naming the key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -42,6 +41,7 @@ from typing import Any, Mapping
 import pandas as pd
 
 from tlw.plant.errors import TlwError
+from tlw.plant.limits import read_toml
 from .verdicts import FAILURE_KINDS, STATUSES, failure_kind, verdict_counts
 
 __all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecResult"]
@@ -135,13 +135,7 @@ class Specification:
         if isinstance(source, Mapping):
             data = source
         else:
-            try:
-                with open(source, "rb") as fh:
-                    data = tomllib.load(fh)
-            except OSError as exc:
-                raise SpecError(f"{source}: cannot read the specification ({exc.strerror})") from None
-            except tomllib.TOMLDecodeError as exc:
-                raise SpecError(f"{source}: not valid TOML ({exc})") from None
+            data = read_toml(source, what="specification", error=SpecError)
         for key in data:
             if key not in _TOP_KEYS:
                 raise SpecError(f"specification: unknown key {key!r}; expected some of {list(_TOP_KEYS)}")

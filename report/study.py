@@ -42,6 +42,7 @@ from tlw.design.evaluate import controller_margins
 from tlw.design.verification import verify_on_plant
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.design.verdict import judge
+from tlw.plant.atomic import remove_stale_temporaries
 from tlw.plant.params import load_params, params_to_dict
 
 from .runner_pool import (METRIC_COLUMNS, Task, TaskContext, design_controller, execute,
@@ -309,6 +310,7 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
             root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise StudyError(f"workdir: cannot create {root} ({exc.strerror})") from None
+        remove_stale_temporaries(root)          # of a run that was killed: never read, removed
         tasks = [Task(name, spec, str(root / f"{name}__{spec.scenario_id}.json"))
                  for spec in specs for name in definition.controllers]
         n_run = execute(tasks, ctx, n_workers=n_workers, scheduler=scheduler, progress=progress)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from tlw.identify.arx import (ARX, OrderSelection, RankDeficientError, arx_regressors, estimate_delay,
+from tlw.identify.arx import (ARX, OrderSelection, RankDeficientError, arx_regressors,
                               select_arx_order)
 from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.validation import compare
@@ -167,13 +167,6 @@ def test_aic_and_bic_pick_the_true_order():
     assert row.fit_percent == pytest.approx(compare(sel.model, val).fit_percent[0], rel=1e-12)
     # under-modelling costs validation fit
     assert row.fit_percent > sel.table.query("na == 1 and nb == 1 and nk == 1").iloc[0].fit_percent + 5
-
-
-def test_estimate_delay_finds_true_delay():
-    b = np.r_[np.zeros(3), 1.0, 0.5]                   # nk = 3
-    e = arx_data(n=2000, seed=31, b=b)
-    assert estimate_delay(e, max_delay=10) == 3
-    assert estimate_delay(e, max_delay=10, min_delay=4) == 4   # the range is respected
 
 
 def test_large_fit_runs():

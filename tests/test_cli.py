@@ -112,7 +112,7 @@ def test_linearise_json(capsys):
     code, out, _ = run(capsys, "linearise", "--stroke", "2.0", "--command", "1.0", "--json")
     data = json.loads(out)
     assert code == 0 and len(data["A"]) == 4 and data["states"][0] == "stroke_m"
-    assert all(p[0] < 1.0 for p in data["poles"])     # stable but for the integrator (~0)
+    assert all(p[0] < 1.0 for p in data["poles_rad_per_s"])     # stable but for the integrator (~0)
 
 
 def test_version(capsys):

@@ -31,7 +31,7 @@ def test_pi_design_outputs_verdicts_and_gate(capsys, tmp_path):
     assert pi["nominal_verdict"]["status"] in STATUSES
     assert "designing and verifying pi" in err            # progress on stderr
     for name in ("pi.json", "design.json", "metrics.csv", "step_responses.png", "load_mass.png",
-                 "pi_nominal.csv"):
+                 "pi_nominal.csv", "pi.mat"):
         assert (tmp_path / name).stat().st_size > 0
     # The nominal run as stand data: the verdict recomputed from the file is the one reported.
     record = read_stand_csv(tmp_path / "pi_nominal.csv")
@@ -104,8 +104,8 @@ def test_designs_on_worker_processes_give_the_same_results():
     from tlw.plant.params import load_params
     dm = design_model_from_plant(load_params())
     names = ["lqr", "mpc"]
-    here = {n: ev for n, (ev, _) in _evaluate_all(names, dm, 1, None)}
-    there = {n: ev for n, (ev, _) in _evaluate_all(names, dm, 2, None)}
+    here = {n: ev for n, (ev, *_) in _evaluate_all(names, dm, 1, None)}
+    there = {n: ev for n, (ev, *_) in _evaluate_all(names, dm, 2, None)}
     for name in names:
         # Seeded and independent: the same runs, the same figures, bit for bit.
         assert here[name].nominal_metrics == there[name].nominal_metrics

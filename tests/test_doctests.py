@@ -1,4 +1,5 @@
-"""Docstring examples are executed code (run through the installed package, tlw.*)."""
+"""Docstring examples are executed code, in every package (run through the installed package,
+tlw.*)."""
 
 import doctest
 import importlib
@@ -6,11 +7,16 @@ import pkgutil
 
 import pytest
 
+import tlw
+import tlw.design
+import tlw.export
 import tlw.identify
 import tlw.plant
+import tlw.report
 
-MODULES = sorted(f"{pkg.__name__}.{m.name}" for pkg in (tlw.plant, tlw.identify)
-                 for m in pkgutil.iter_modules(pkg.__path__))
+PACKAGES = (tlw, tlw.plant, tlw.identify, tlw.design, tlw.export, tlw.report)
+MODULES = sorted(f"{pkg.__name__}.{m.name}" for pkg in PACKAGES
+                 for m in pkgutil.iter_modules(pkg.__path__) if not m.ispkg)
 
 
 @pytest.mark.parametrize("name", MODULES)

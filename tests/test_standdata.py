@@ -254,7 +254,7 @@ def test_frame_errors():
 
 
 def test_missing_file(tmp_path):
-    assert _error(tmp_path / "nope.csv") == f"{tmp_path / 'nope.csv'}: no such file"
+    assert _error(tmp_path / "nope.csv") == f"{tmp_path / 'nope.csv'}: cannot read the stand-data file: no such file"
 
 
 def test_directory(tmp_path):
@@ -270,8 +270,9 @@ def test_empty_file(tmp_path):
 def test_plain_csv_needs_a_mapping(tmp_path):
     path = _write(tmp_path / "p.csv", ["time_s,force_N", "0,1", "0.001,2"])
     assert _error(path) == (f"{path} line 1: expected '# tlw-stand-data 1', got "
-                            "'time_s,force_N'; a CSV from another stand needs "
-                            "mapping=ColumnMapping(...)")
+                            "'time_s,force_N'; a CSV from another stand needs a column "
+                            "mapping (tlw identify --mapping FILE.toml; "
+                            "mapping=ColumnMapping(...) in Python)")
 
 
 def test_wrong_format_version(tmp_path):
