@@ -31,6 +31,8 @@ EXAMPLES = """examples:
   tlw design --controller deadbeat --out design_out
   tlw design --controller all --model model.json --out design_out
   tlw report --controllers pi,lqr,mpc --out report_out
+  tlw export --controller pi --format c --out pi_c
+  tlw export --plant --format fmu --out plant.fmu
   tlw pipeline --out out
 """
 
@@ -87,6 +89,7 @@ def _add_out(p: argparse.ArgumentParser, what: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``tlw`` and its subcommands."""
     parser = argparse.ArgumentParser(
         prog="tlw", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES,
         description="System identification and control design for electrohydraulic positioning "
@@ -206,6 +209,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster")
     p.add_argument("--out", default="report_out", metavar="DIR", help="output directory (default report_out)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("export", help="a designed controller as dependency-free C99, or the plant as an FMI 2.0 FMU")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--controller", metavar="NAME",
+                      help="pi, pid, statefb, lqr, deadbeat, sequence or mpc (--format c)")
+    what.add_argument("--plant", action="store_true", help="the nonlinear plant (--format fmu)")
+    p.add_argument("--format", dest="export_format", choices=["c", "fmu"], required=True,
+                   help="c: a header and source for the real-time target; fmu: FMI 2.0 co-simulation")
+    p.add_argument("--model", metavar="FILE", help="model file to design from (default: the plant's linearisation)")
+    _add_params(p)
+    p.add_argument("--sample-time", type=float, metavar="T", help="controller sample time [s] (default: the stand's)")
+    p.add_argument("--precision", choices=["double", "float"], default="double",
+                   help="real type of the generated C (default double; float's error is stated in the header)")
+    p.add_argument("--accept-model-risk", action="store_true", help="export from a model the model gate refuses")
+    _add_out(p, "output directory (C) or .fmu file (FMU)")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("examples", help="regenerate the bundled example experiments (data/)")
@@ -375,6 +394,30 @@ def _cmd_design(args) -> int:
     return 0 if summary["passed"] or not args.gate else 1
 
 
+def _cmd_export(args) -> None:
+    if args.plant:
+        if args.export_format != "fmu":
+            raise UsageError("--plant: the plant exports as --format fmu")
+        for flag in ("model", "sample_time"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag.replace('_', '-')}: not used with --plant")
+        _check_out_file("--out", args.out, (".fmu",), "FMU")
+        from tlw.export.fmu import run_plant_export
+        summary = run_plant_export(args.params, Path(args.out), args.force)
+        _emit(args, summary, f"plant FMU written to {summary['file']} "
+                             f"(FMI {summary['fmi_version']} {summary['kind']}; {', '.join(summary['binaries'])})")
+        return
+    if args.export_format != "c":
+        raise UsageError("--controller: a controller exports as --format c")
+    _finite("--sample-time", args.sample_time)
+    _check_out_dir("--out", args.out)
+    from tlw.export_job import run_export
+    summary = run_export(args.controller, model=args.model, params_file=args.params,
+                         sample_time_s=args.sample_time, out=Path(args.out), precision=args.precision,
+                         force=args.force, export_format="c", accept_model_risk=args.accept_model_risk)
+    _emit(args, summary, summary.pop("text"))
+
+
 def _cmd_report(args) -> int:
     from tlw.report_job import run_report
     summary = run_report(study_file=args.study, spec_file=args.spec,
@@ -401,7 +444,7 @@ def _cmd_pipeline(args) -> None:
 _COMMANDS = {
     "kinematics": _cmd_kinematics, "fig3": _cmd_fig3, "fig56": _cmd_fig56,
     "simulate": _cmd_simulate, "experiment": _cmd_experiment, "linearise": _cmd_linearise, "identify": _cmd_identify,
-    "design": _cmd_design, "report": _cmd_report,
+    "design": _cmd_design, "report": _cmd_report, "export": _cmd_export,
     "examples": _cmd_examples,
     "pipeline": _cmd_pipeline,
 }
@@ -429,6 +472,8 @@ def _misspelled_flag(parser: argparse.ArgumentParser, argv: list[str]) -> str | 
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``tlw`` with the arguments ``argv`` (default ``sys.argv[1:]``); returns the exit
+    status."""
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     message = _misspelled_flag(parser, argv)

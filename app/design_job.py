@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copyreg
 import io
-import json
 import multiprocessing
 import os
 import time
@@ -26,6 +25,7 @@ from tlw.design.loopplots import plot_loop_views
 from tlw.design.matfile import controller_mat_bytes, controller_mat_variables
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
 from tlw.identify.matfile import file_sha256
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
 from tlw.plant.plots import figure_png
@@ -230,7 +230,31 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
                progress=None, workers: int | None = None, accept_model_risk: bool = False) -> dict:
     """Design, evaluate and write; ``summary["passed"]`` is False when a requested design
     failed its verification (the CLI then exits 1 unless ``gate`` is False). ``workers``:
-    local processes for several designs (default: the machine's cores)."""
+    local processes for several designs (default: the machine's cores).
+
+    Parameters
+    ----------
+    controller : str
+        A controller of the catalogue, or "all".
+    model : str or None
+        Model file to design from; None: the plant's linearisation.
+    params_file : str or None
+        Plant parameter file; None: the paper's set.
+    sample_time_s : float or None
+        Controller sample time [s]; None: the stand's (or the model's).
+    out : Path
+        Output directory.
+    force : bool
+        Replace existing output files.
+    gate : bool
+        A failed verification makes the CLI exit 1.
+    progress : callable or None
+        ``progress(text)`` is told what is being done.
+    workers : int or None
+        Local processes for several designs.
+    accept_model_risk : bool
+        Design from a model the model gate would refuse (its warnings are kept).
+    """
     names = list(CONTROLLER_NAMES) if controller == "all" else [controller]
     unknown = [n for n in names if n not in CONTROLLER_NAMES]
     if unknown:
@@ -313,11 +337,11 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     summary = _clean(summary)
     files = {}
     for name in evaluations:
-        files[out / f"{name}.json"] = json.dumps({"format": "tlw-controller", "version": 1,
-                                                  **summary["controllers"][name], "name": name}, indent=1) + "\n"
+        files[out / f"{name}.json"] = dumps({"format": "tlw-controller", "version": 1,
+                                             **summary["controllers"][name], "name": name}, indent=1) + "\n"
         files[out / f"{name}.mat"] = controller_mat_bytes(
             mat_variables[name], source_model_sha256=file_sha256(model) if model else None)
-    files[out / "design.json"] = json.dumps(summary, indent=1) + "\n"
+    files[out / "design.json"] = dumps(summary, indent=1) + "\n"
     files[out / "metrics.csv"] = _csv(pd.DataFrame(rows))
     if evaluations:
         short = {n: ev.nominal_verdict.status.replace("_", " ") for n, ev in evaluations.items()}

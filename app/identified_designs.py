@@ -20,7 +20,6 @@ model files; exits 1 if any design fails. The README's table is this command's o
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import os
 import sys
@@ -30,6 +29,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from tlw.plant.jsonio import dumps
 
 __all__ = ["STRUCTURES", "CONTROLLERS", "identify_models", "evaluate_grid", "markdown_table", "main"]
 
@@ -61,7 +62,9 @@ def _greybox_start(params):
 
 
 def identify_models(out: Path, *, force: bool = False, greybox: bool = True, progress=print) -> dict[str, Path]:
-    """The model files: one hold model per linear structure, and the grey-box model."""
+    """The model files in ``out``: one hold model per linear structure, and (with ``greybox``)
+    the grey-box model; existing files are replaced only with ``force``; ``progress(text)``
+    is told what is being done."""
     from tlw.identify.modelfile import save_model
     from tlw.identify.workflow import fit_greybox_files
     from tlw.identify_job import run_identify
@@ -116,7 +119,8 @@ def _evaluate(task):
 
 def evaluate_grid(models: dict[str, Path], *, workers: int | None = None) -> dict:
     """{source: {controller: result}} for the plant's linearisation ("plant") and each model;
-    with each result's IAE ratio against the plant's design and the pass/fail of the row."""
+    with each result's IAE ratio against the plant's design and the pass/fail of the row.
+    ``models`` are the model files by name; ``workers`` local processes (default all cores)."""
     tasks = [("plant", None, c) for c in CONTROLLERS]
     tasks += [(name, str(path), c) for name, path in models.items() for c in CONTROLLERS]
     n = min(len(tasks), workers or os.cpu_count() or 1)
@@ -140,6 +144,8 @@ def evaluate_grid(models: dict[str, Path], *, workers: int | None = None) -> dic
 
 
 def markdown_table(grid: dict) -> str:
+    """The ``grid`` of :func:`evaluate_grid` as a Markdown table: a row per model, a column per
+    controller."""
     head = "| model | " + " | ".join(CONTROLLERS) + " |\n|---|" + "---|" * len(CONTROLLERS)
     rows = []
     for source, row in grid.items():
@@ -159,6 +165,8 @@ def markdown_table(grid: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the script with the arguments ``argv`` (default ``sys.argv[1:]``); returns the exit
+    status."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, help="output directory")
     ap.add_argument("--workers", type=int, help="local processes (default: all cores)")
@@ -176,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     accepted = all(r["accepted"] for s, row in grid.items() if s != "plant" for r in row.values())
     payload = {"grid": grid, "iae_ratio_limit": IAE_RATIO_LIMIT, "all_accepted": accepted,
                "elapsed_s": time.perf_counter() - t0, "models": {k: str(v) for k, v in models.items()}}
-    (out / "identified_designs.json").write_text(json.dumps(payload, indent=1, allow_nan=False) + "\n")
+    (out / "identified_designs.json").write_text(dumps(payload, indent=1) + "\n")
     (out / "identified_designs.md").write_text(table + "\n")
     print(table)
     print(f"{'every' if accepted else 'NOT every'} design from an identified model passes the plant "

@@ -55,7 +55,7 @@ def _model_lines(figures: dict, settings: dict | None) -> list[str]:
 def _text(structure: str, out: Path, figures: dict, settings: dict | None = None) -> str:
     lines = [f"{structure} model written to {out}", *_model_lines(figures, settings)]
     for entry in figures.get("validation", []):
-        fits = ", ".join(f"{k.removeprefix('fit_percent_')}: {v[0]:.2f} %"
+        fits = ", ".join(f"{k.removeprefix('fit_percent_').replace('_', ' ')}: {v[0]:.2f} %"
                          for k, v in entry.items() if k.startswith("fit_percent_"))
         lines.append(f"  validation {entry['experiment']}: fit {fits}; residuals "
                      f"{'white' if entry['residuals_white'] else 'NOT white'}, "
@@ -128,6 +128,52 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
                  free: str | None, params_file: str | None, out: Path, force: bool,
                  decimate: int = 1, delay_s: float | str = 0.0, feedthrough: bool = True,
                  hold: bool = False, max_evaluations: int = 60, starts: int = 1) -> dict:
+    """``tlw identify``: fit a model to stand records, validate it and write the model file.
+
+    Parameters
+    ----------
+    files : sequence of str
+        The records (stand CSVs, or foreign files with ``mapping``).
+    structure : str
+        Model structure, a key of :data:`~tlw.identify.workflow.STRUCTURES`.
+    order : str or None
+        Orders as "4,4,1"; None: the structure's default.
+    validation : sequence of str or None
+        Validation records; None: each file is split at ``split``.
+    split : float
+        Fraction of each record used for estimation, in (0, 1).
+    inputs, outputs : sequence of str
+        Input and output columns.
+    integrator : bool
+        Fit with an integrator in the model.
+    mapping : str or None
+        TOML column mapping of foreign files.
+    free : str or None
+        Grey-box: the parameters to estimate, comma-separated.
+    params_file : str or None
+        Plant parameter file (grey-box start); None: the paper's set.
+    out : Path
+        The model file (.json, or .mat for a linear model).
+    force : bool
+        Replace existing output files.
+    decimate : int
+        Keep every n-th sample after a zero-phase low-pass.
+    delay_s : float or "auto"
+        Input delay of the tf and frf fits [s], or "auto" to estimate it.
+    feedthrough : bool
+        A subspace model has a D term.
+    hold : bool
+        One model per sliding record, extrapolated to the centred valve.
+    max_evaluations : int
+        Grey-box: residual evaluations per start and horizon stage.
+    starts : int
+        Grey-box: number of starts.
+
+    Returns
+    -------
+    dict
+        The model file, its figures, the written files and the text for the terminal.
+    """
     if structure not in STRUCTURES:
         raise IdentificationError(f"--model: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not 0.0 < split < 1.0:

@@ -9,13 +9,13 @@ robustness report (HTML, JSON, CSV) against the bundled specification.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
 
 from tlw.design_job import run_design
 from tlw.identify_job import run_identify
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write
 from tlw.plant.linearise import linearise
 from tlw.plant.outputs import write_experiment, write_fig3, write_fig56
@@ -38,7 +38,8 @@ def _progress_printer():
 
 
 def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False, progress=None) -> dict:
-    """Run the whole job into ``out_dir``; returns a summary (also written as summary.json).
+    """Run the whole job for the plant ``params`` into ``out_dir``; returns a summary (also
+    written as summary.json). Existing files are replaced only with ``force``.
 
     ``progress``: a ``callable(text)`` told what is being done, or None for the default, a line
     on stderr per stage with the elapsed time; ``False`` for silence.
@@ -84,7 +85,7 @@ def run_pipeline(params: PlantParams, out_dir: Path, *, force: bool = False, pro
                                    workers=None, montecarlo=10, out=out_dir / "report", force=force)
     path = out_dir / "summary.json"
     texts = {k: summary[k].pop("text", "") for k in ("identify_arx", "identify_greybox", "design", "report")}
-    atomic_write(path, json.dumps(summary, indent=2, default=str) + "\n", force=force)
+    atomic_write(path, dumps(summary, indent=2) + "\n", force=force)
     lines = [f"pipeline finished; summary in {path}",
              f"  Fig. 3: {out_dir / 'fig3' / 'fig3.png'}",
              f"  Figs. 5-6: {out_dir / 'fig56' / 'fig5.png'}, {out_dir / 'fig56' / 'fig6.png'}",

@@ -4,13 +4,13 @@ every run. Exit status 1 when the specification fails (a pipeline gate)."""
 
 from __future__ import annotations
 
-import json
 from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import (atomic_write_group, check_output_path, ensure_directory,
                              remove_stale_temporaries)
 from tlw.plant.params import load_params
@@ -37,6 +37,37 @@ def _spec(path: str | None) -> Specification:
 def run_report(*, study_file: str | None, spec_file: str | None, controllers: Sequence[str] | None,
                model: str | None, params_file: str | None, workdir: str | None, scheduler: str | None,
                workers: int | None, montecarlo: int | None, out: Path, force: bool) -> dict:
+    """``tlw report``: run a robustness study, check it against a specification, write the report.
+
+    Parameters
+    ----------
+    study_file, spec_file : str or None
+        Study definition and specification (TOML); None: the defaults.
+    controllers : sequence of str or None
+        Controllers to study, overriding the definition's.
+    model : str or None
+        Model file to design from (and, for a grey-box model, to draw from); None: the plant.
+    params_file : str or None
+        Plant parameter file; None: the paper's set.
+    workdir : str or None
+        Per-run results, kept for resuming; None: ``out/runs``.
+    scheduler : str or None
+        Address of a Dask distributed scheduler; None: local processes.
+    workers : int or None
+        Local processes; None: all cores.
+    montecarlo : int or None
+        Number of Monte-Carlo plants, overriding the definition's.
+    out : Path
+        Output directory.
+    force : bool
+        Replace existing output files.
+
+    Returns
+    -------
+    dict
+        Whether the specification passed, the report, the number of runs, the written files
+        and the text for the terminal.
+    """
     definition = StudyDefinition.from_toml(study_file) if study_file else StudyDefinition()
     changes = {}
     if controllers:
@@ -72,7 +103,7 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
     result = spec.check(study)
     write_report(out / "report.html", study, result, force=force)
     atomic_write_group({out / "runs.csv": study.to_csv(), out / "runs.json": study.to_json(),
-                        out / "spec.json": json.dumps(result.to_dict(), indent=1, default=str) + "\n"},
+                        out / "spec.json": dumps(result.to_dict(), indent=1) + "\n"},
                        force=force)
     worst = [str(out / worst_file_name(c)) for c in definition.controllers
              if (out / worst_file_name(c)).exists()]

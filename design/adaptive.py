@@ -129,7 +129,8 @@ def solve_rst(A, B, Ac, *, nk: int = 1, integral: bool = True) -> tuple[np.ndarr
 
 
 def arx_from_model(sys_d: control.StateSpace, na: int, nb: int, nk: int) -> np.ndarray:
-    """``theta = [a_1..a_na, b_1..b_nb]`` of the ARX model nearest to a discrete SISO system.
+    """``theta = [a_1..a_na, b_1..b_nb]`` of the ARX model of orders ``na``, ``nb`` and delay
+    ``nk`` [samples] nearest to ``sys_d``, a discrete SISO system.
 
     Equation-error fit on its frequency response (Levy's method): ``A(z) G(z) - z^-nk B(z)``
     minimised over 400 log-spaced frequencies up to Nyquist, each row relative to ``|G|``.
@@ -379,7 +380,19 @@ def _pad(p: np.ndarray, n: int) -> np.ndarray:
 # -- gain schedule ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PIGains:
-    """A PI design: ``u = kp e + ki integral(e)``, and the margins it was tuned to."""
+    """A PI design: ``u = kp e + ki integral(e)``, and the margins it was tuned to.
+
+    Attributes
+    ----------
+    kp_V_per_m : float
+        Proportional gain kp [V/m].
+    ki_V_per_m_s : float
+        Integral gain ki [V/(m s)].
+    crossover_rad_per_s : float
+        Gain-crossover frequency of the design [rad/s].
+    phase_margin_deg, gain_margin_dB : float
+        Phase margin [deg] and gain margin [dB] of the design.
+    """
 
     kp_V_per_m: float
     ki_V_per_m_s: float
@@ -401,8 +414,8 @@ def _loop_margins(L: np.ndarray, w: np.ndarray, wc: float) -> float:
 def tune_pi(design_model: DesignModel, *, phase_margin_deg: float = 60.0,
             gain_margin_dB: float = 6.0) -> PIGains:
     """The PI of the highest crossover [rad/s] with the given phase margin and a gain margin of
-    at least ``gain_margin_dB`` (and a stable discrete loop), on the model's ZOH frequency
-    response at its sample time.
+    at least ``gain_margin_dB`` (and a stable discrete loop), on the ZOH frequency response
+    of ``design_model`` at its sample time; ``phase_margin_deg`` [deg] is the phase margin.
 
     At a candidate crossover wc the integral time is set by the phase the PI may take,
     ``arg C = -180 + PM - arg G(wc)`` (which must lie in (-90, 0) deg), and kp by ``|C G| = 1``.
@@ -508,12 +521,13 @@ class GainScheduledController(Controller):
         self._reset()
 
     def gains_at(self, payload_kg: float) -> tuple[float, float]:
-        """(kp [V/m], ki [V/(m s)]) at a payload [kg], linear between grid points, held beyond."""
+        """(kp [V/m], ki [V/(m s)]) at the payload ``payload_kg`` [kg], linear between grid
+        points, held beyond."""
         return (float(np.interp(payload_kg, self.masses_kg, self._kp)),
                 float(np.interp(payload_kg, self.masses_kg, self._ki)))
 
     def set_payload(self, payload_kg: float) -> None:
-        """The known payload [kg] from now on (the scenario's scheduling input)."""
+        """The known payload ``payload_kg`` [kg] from now on (the scenario's scheduling input)."""
         if not (math.isfinite(payload_kg) and payload_kg >= 0):
             raise DesignError(f"payload_kg: expected a payload >= 0 kg, got {payload_kg}")
         self.payload_kg = float(payload_kg)

@@ -30,7 +30,7 @@ class DesignError(TlwError, ValueError):
 
 
 def saturate(u: float, limit: float) -> float:
-    """Clip to +-limit."""
+    """Clip ``u`` to +-``limit``."""
     return min(max(u, -limit), limit)
 
 
@@ -68,7 +68,8 @@ class Controller(abc.ABC):
         self.command_limit_V = float(command_limit_V)
 
     def step(self, reference_m: float, measurement: np.ndarray) -> float:
-        """The command [V] for this sample, saturated to the limit."""
+        """The command [V] for this sample, saturated to the limit, for the reference stroke
+        ``reference_m`` [m] and ``measurement``, the stand's measured vector (SI units)."""
         return saturate(float(self._step(float(reference_m), np.asarray(measurement, float))),
                         self.command_limit_V)
 

@@ -112,7 +112,7 @@ CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 
 def build_controller(name: str, dm: DesignModel) -> Controller:
-    """Design controller ``name`` from the model; DesignError for an unknown name."""
+    """Design controller ``name`` from the design model ``dm``; DesignError for an unknown name."""
     try:
         factory = CONTROLLERS[name]
     except KeyError:

@@ -28,13 +28,14 @@ __all__ = ["Scenario", "ClosedLoopResult", "SettleRule", "SETTLE_RULE", "stop_re
            "first_index", "readonly"]
 
 def readonly(a) -> np.ndarray:
+    """A read-only copy of ``a`` as an array."""
     a = np.array(a)
     a.setflags(write=False)
     return a
 
 
 def first_index(t_s: float, dt: float) -> int:
-    """Index of the first sample at or after ``t_s``."""
+    """Index of the first sample at or after ``t_s`` [s] on a grid of sample time ``dt`` [s]."""
     return max(int(math.ceil(t_s / dt - 1e-9)), 0)
 
 
@@ -47,7 +48,9 @@ class Scenario:
     duration_s : float
         Length of the run [s]; ``round(duration_s / dt)`` samples.
     step_m : float
-        Reference step from the initial stroke [m], at ``step_time_s`` [s].
+        Reference step from the initial stroke [m].
+    step_time_s : float
+        Time of the reference step [s].
     reference_m : ndarray (n,) or None
         An explicit reference [m] (absolute stroke) instead of the step; its length must be
         the number of samples.
@@ -56,7 +59,9 @@ class Scenario:
     force_step_N, force_step_time_s : float
         External rod force step [N] (added to ``load.external_force_N``) and its time [s].
     noise : bool
-        Measurement noise on/off (the stand's sigmas); ``seed`` (>= 0) seeds it.
+        Measurement noise on/off (the stand's sigmas).
+    seed : int
+        Seed (>= 0) of the measurement noise.
     quantise : bool
         Round the measured channels to the encoder's and ADC's resolution.
     command_dac : bool
@@ -137,7 +142,8 @@ class Scenario:
         return max(int(round(self.longest_s / sample_time_s)), 2)
 
     def reference(self, sample_time_s: float, initial_stroke_m: float) -> np.ndarray:
-        """The reference [m], shape (n,), on the sample grid of the longest run."""
+        """The reference [m], shape (n,), on the sample grid (``sample_time_s`` [s]) of the
+        longest run, the step taken from ``initial_stroke_m`` [m]."""
         if self.reference_m is not None:
             want = int(round(self.duration_s / sample_time_s))
             if abs(self.reference_m.size - want) > 1:
@@ -244,7 +250,8 @@ class ClosedLoopResult:
         return StandData.from_frame(frame, {k: v for k, v in meta.items() if v is not None})
 
     def plot(self, label: str | None = None) -> Figure:
-        """Position against reference, command and pressures (see :func:`plot_closed_loop`)."""
+        """Position against reference, command and pressures (see :func:`plot_closed_loop`), the
+        run named ``label`` in the legend."""
         return plot_closed_loop([self], [label] if label is not None else None)
 
 
@@ -252,13 +259,14 @@ class ClosedLoopResult:
 class SettleRule:
     """When a run with ``Scenario.until_settled`` stops: every ``check_every_s`` the last
     ``hold_s`` of the true stroke is examined; the run is at rest when the stroke stays within
-    the band (2 % of the step, at least ``band_floor_m``) about the reference, its
-    peak-to-peak there is at most ``limit_cycle_pp_m`` and the means of the two halves of the
-    window differ by at most ``drift_m`` (a slow integral transient is still drifting; at
-    0.05 um per half second an exponential tail is within about one encoder count of its end
-    for time constants up to 5 s). It also stops once the outcome is certain: an end stop, an
-    error beyond ``diverged_factor`` steps, a sustained oscillation (``cycle_windows_holds``) or
-    a stroke stuck outside the band (``stuck_holds``)."""
+    the band (``settling_band`` = 2 % of the step, at least ``band_floor_m``) about the
+    reference, its peak-to-peak there is at most ``limit_cycle_pp_m`` and the means of the two
+    halves of the window differ by at most ``drift_m`` (a slow integral transient is still
+    drifting; at 0.05 um per half second an exponential tail is within about one encoder count
+    of its end for time constants up to 5 s). It also stops once the outcome is certain: an end
+    stop, an error beyond ``diverged_factor`` steps, a sustained oscillation
+    (``cycle_windows_holds``, ``sustained_ratio``) or a stroke stuck outside the band
+    (``stuck_holds``)."""
 
     check_every_s: float = 0.25
     hold_s: float = 1.0
@@ -284,7 +292,11 @@ SETTLE_RULE = SettleRule()
 
 def stop_reason(stroke: np.ndarray, k: int, target: float, step: float, rule: SettleRule,
                  s_range: tuple[float, float], n_hold: int) -> str | None:
-    """Why a run that lasts until settled can stop at sample k, or None."""
+    """Why a run that lasts until settled can stop at sample k, or None.
+
+    ``stroke`` is the true stroke so far [m], ``target`` the reference [m], ``step`` the
+    reference step [m], ``rule`` the :class:`SettleRule`, ``s_range`` the stroke range [m] and
+    ``n_hold`` the samples of one hold window."""
     y = stroke[k]
     if not math.isfinite(y):
         return "diverged"
@@ -332,7 +344,23 @@ class RunSetup:
     """What both runners derive from a scenario before the first sample: the sample time
     ``dt`` [s], starting stroke ``s0`` [m], reference ``r`` (n,) [m], the holding steady state
     ``op``, the measurement chain's noise streams (n,) and quanta, and the command's limit,
-    saturation level and DAC step (0: off) with its largest count."""
+    saturation level and DAC step (0: off) with its largest count.
+
+    Attributes
+    ----------
+    dt, s0, r, op
+        Sample time [s], starting stroke [m], reference (n,) [m], holding steady state.
+    noise_position_m, noise_pressure_1_Pa, noise_pressure_2_Pa : ndarray
+        The noise streams (n,) of the encoder [m] and the two pressure channels [Pa].
+    position_quantum_m, pressure_quantum_Pa : float
+        Resolution of the measured stroke [m] and pressures [Pa] (0: not quantised).
+    command_max_V, saturation_level_V : float
+        The valve's command limit and the level at which the command counts as saturated [V].
+    dac_quantum_V : float
+        DAC step of the applied command [V] (0: off).
+    dac_counts : int
+        The largest DAC count within the command limit.
+    """
 
     dt: float
     s0: float
@@ -354,7 +382,8 @@ class RunSetup:
 
 
 def run_setup(controller, params: PlantParams, scenario: Scenario) -> RunSetup:
-    """The :class:`RunSetup` of a run: the one place the runners' inputs are derived."""
+    """The :class:`RunSetup` of a run of ``controller`` on the plant ``params`` through
+    ``scenario``: the one place the runners' inputs are derived."""
     dt = controller.sample_time_s
     s0 = params.geometry.mid_stroke_m if scenario.initial_stroke_m is None else scenario.initial_stroke_m
     r = np.ascontiguousarray(scenario.reference(dt, s0), dtype=float)

@@ -135,7 +135,9 @@ def _ro(a) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class PlantPolynomials:
-    """G(z) = b(z) / a(z), coefficients in descending powers of z (``a`` monic, degree n)."""
+    """G(z) = b(z) / a(z), coefficients in descending powers of z (``a`` monic, degree n), at
+    ``sample_time_s`` [s]; ``removed_poles`` are the poles of the nearly cancelled pole-zero
+    pairs left out of ``a``."""
 
     a: np.ndarray
     b: np.ndarray
@@ -164,7 +166,8 @@ def _model_at(design_model: DesignModel, sample_time_s: float | None) -> DesignM
 
 
 def plant_polynomials(design_model: DesignModel, *, cancel_tol: float = 1e-2) -> PlantPolynomials:
-    """b(z)/a(z) of ``design_model.sys_d``, without the nearly cancelled pole-zero pairs.
+    """b(z)/a(z) of ``design_model.sys_d``, without the nearly cancelled pole-zero pairs (a zero
+    within ``cancel_tol`` of the pole, :func:`~tlw.design.statefb.near_cancelled`).
 
     The numerator comes from the Markov parameters h_k = C A^(k-1) B of the balanced system,
     b = a * h (convolution): accurate where the roots of a badly scaled pencil are not.
@@ -224,8 +227,9 @@ def solve_diophantine(a, b, c) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True, eq=False)
 class RSTDesign:
-    """R(z) u = t0 z^deg R r - S(z) y (descending coefficients, R monic); ``b_plus`` the
-    cancelled (monic) zero factor; the output reaches the step after ``settling_samples``."""
+    """R(z) u = t0 z^deg R r - S(z) y (coefficients ``r``, ``s`` descending, R monic);
+    ``b_plus`` the cancelled (monic) zero factor; the output reaches the step after
+    ``settling_samples``."""
 
     r: np.ndarray
     s: np.ndarray
@@ -249,7 +253,8 @@ def _split(poly: PlantPolynomials, variant: str) -> tuple[np.ndarray, np.ndarray
 
 def polynomial_design(poly: PlantPolynomials, variant: str = "ripple_free", *,
                       integral: bool = True) -> RSTDesign:
-    """The ripple-free or minimal-prototype dead-beat controller (see the module docstring)."""
+    """The ripple-free or minimal-prototype (``variant``) dead-beat controller of the plant
+    polynomials ``poly``, with ``integral`` action (see the module docstring)."""
     if variant not in ("minimal", "ripple_free"):
         raise DesignError(f"variant: expected 'minimal' or 'ripple_free', got {variant!r}")
     n = poly.order
@@ -267,7 +272,8 @@ def polynomial_design(poly: PlantPolynomials, variant: str = "ripple_free", *,
 class StateDeadBeatDesign:
     """The state variant on a balanced realisation (A, B, C) of b/a: reference-model gain
     ``K0`` (n,), augmented gain ``K`` (n,) and ``k_i``, tracking ``N_x``, ``N_u``, observer
-    gain ``M`` (n,) of the current-form observer."""
+    gain ``M`` (n,) of the current-form observer (``observer``: "deadbeat" or "kalman"), at
+    ``sample_time_s`` [s]."""
 
     A: np.ndarray
     B: np.ndarray
@@ -293,7 +299,9 @@ class StateDeadBeatDesign:
 
 def state_design(poly: PlantPolynomials, *, observer: str = "deadbeat", input_noise_V: float = 0.1,
                  stroke_sigma_m: float = 3e-7) -> StateDeadBeatDesign:
-    """Dead-beat gains and observer for the state variant (see the module docstring)."""
+    """Dead-beat gains and observer for the state variant of the plant polynomials ``poly``
+    (see the module docstring). The Kalman ``observer`` assumes ``input_noise_V`` [V] of
+    input noise and ``stroke_sigma_m`` [m] of stroke noise."""
     if observer not in ("deadbeat", "kalman"):
         raise DesignError(f"observer: expected 'deadbeat' or 'kalman', got {observer!r}")
     n = poly.order
@@ -330,7 +338,8 @@ def _command_response(poly: PlantPolynomials, variant: str, step_m: float) -> np
 def check_command(design_model: DesignModel, variant: str, step_m: float, sample_time_s: float | None = None,
                   *, cancel_tol: float = 1e-2) -> float:
     """Peak |command| [V] of the dead-beat design at ``sample_time_s`` [s] (default the model's)
-    for a reference step of ``step_m`` [m] on the linear model, before the dead-zone compensation."""
+    for a reference step of ``step_m`` [m] on the linear model ``design_model``, before the
+    dead-zone compensation; ``variant`` and ``cancel_tol`` as for :class:`DeadBeat`."""
     if variant not in VARIANTS:
         raise DesignError(f"variant: expected one of {list(VARIANTS)}, got {variant!r}")
     poly = plant_polynomials(_model_at(design_model, sample_time_s), cancel_tol=cancel_tol)
@@ -341,7 +350,8 @@ def choose_sample_time(design_model: DesignModel, step_m: float, variant: str = 
                        command_limit_V: float = 10.0, candidates: Sequence[float] | None = None,
                        cancel_tol: float = 1e-2) -> float:
     """The smallest of ``candidates`` [s] (default 1 ms ... 250 ms in steps of the stand's sample
-    time) whose dead-beat command for a step of ``step_m`` stays within ``command_limit_V``."""
+    time) whose dead-beat command for a step of ``step_m`` stays within ``command_limit_V``,
+    on ``design_model``; ``variant`` and ``cancel_tol`` as for :class:`DeadBeat`."""
     base = 1.0 / design_model.params.stand.sample_rate_Hz
     cands = sorted(float(c) for c in (candidates if candidates is not None else base * np.arange(1, 251)))
     if not cands or not all(math.isfinite(c) and c > 0 for c in cands):
@@ -382,6 +392,9 @@ class DeadBeat(Controller):
         Interval between calls of ``step`` [s] (the runner's); default the stand's 1 / sample rate.
     operating_point : float, optional
         Stroke [m] of the linearisation; default the first measured stroke.
+    cancel_tol : float
+        Pole-zero pairs closer than this (relative, :func:`~tlw.design.statefb.near_cancelled`)
+        are left out of the design polynomials.
     """
 
     name = "deadbeat"
@@ -428,7 +441,8 @@ class DeadBeat(Controller):
 
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.TransferFunction:
         """The loop broken at the plant input, L(z) = b s / (a r) at the dead-beat's sample time,
-        on the design polynomials (the cancelled slow pole-zero pair left out)."""
+        on the design polynomials (the cancelled slow pole-zero pair left out); ``design_model``
+        is not used (the law's own model is)."""
         if self.variant == "state":
             raise DesignError("loop_transfer: only for the polynomial (minimal, ripple_free) variants")
         num = np.polymul(self.polynomials.b, self.design.s)
@@ -503,7 +517,8 @@ def pressure_usage(design_model: DesignModel, step_m: float, sample_time_s: floa
     [s] drives the chamber pressures of the linear model towards supply or tank: the largest
     excursion as a share of the room at the holding point (1: a chamber reaches supply or tank
     pressure), the model simulated at its own sample time with the staircase held. None for a
-    model without the plant's states (an identified command -> stroke model)."""
+    model without the plant's states (an identified command -> stroke model). ``design_model``
+    is the linear model, ``cancel_tol`` as for :class:`DeadBeat`."""
     if not _is_physical(design_model):
         return None
     base = design_model.sample_time_s
@@ -535,7 +550,8 @@ def choose_settling_period(design_model: DesignModel, step_m: float, *, command_
     (:func:`pressure_usage`): the move the valve and the cylinder can really make. A model
     without pressures (an identified command -> stroke model) cannot tell how hard the move
     brakes; for it the period is the shortest whose command staircase does not reverse (the
-    resonance itself, not a braking pulse of the valve, stops the load)."""
+    resonance itself, not a braking pulse of the valve, stops the load). ``design_model`` is
+    the linear model, ``cancel_tol`` as for :class:`DeadBeat`."""
     if not (0.0 < pressure_fraction <= 1.0):
         raise DesignError(f"pressure_fraction: expected a share in (0, 1], got {pressure_fraction}")
     base = design_model.sample_time_s
@@ -606,6 +622,13 @@ class DampedDeadBeat(Controller):
         LQR weights of the augmented model, replacing the default ones.
     input_noise_V : float
         Kalman process noise on the command [V], 1 sigma per sample.
+    command_limit_V : float, optional
+        Command limit [V]; default the design model's.
+    design_step_m : float
+        Reference step [m] the default period is sized for.
+    cancel_tol : float
+        Pole-zero pairs closer than this (relative, :func:`~tlw.design.statefb.near_cancelled`)
+        are left out of the design polynomials; the reference filter cancels them exactly.
     """
 
     name = "deadbeat"
@@ -823,7 +846,8 @@ class DampedDeadBeat(Controller):
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
         """The loop broken at the plant input (r = 0), L(z) = -K(z) P(z): P the plant to the
         measured channels (:meth:`plant_with_pressures`), K the damping loop of the law (the
-        reference filter and model are not excited at r = 0); 1 + L has the closed loop's poles."""
+        reference filter and model are not excited at r = 0); 1 + L has the closed loop's poles.
+        ``design_model`` gives the plant (default the design's own)."""
         a_r, b_r, c_r, d_r = self._regulator()
         ctrl = control.ss(a_r, b_r, -c_r, -d_r, self.sample_time_s)
         return control.series(self.plant_with_pressures(design_model), ctrl)
@@ -854,7 +878,8 @@ def default_deadbeat(design_model: DesignModel, step_m: float) -> DampedDeadBeat
     instead of 0.3 V (it trusts the model less and the encoder more): its phase margin on the
     plant's centred valve is then 33.5 deg instead of 27 deg (measured with the models of
     ``tlw identify --hold``; weighing the stroke error less gives the margin too, but lets
-    the resonance ring at 4 Hz by 0.1 mm on the nonlinear plant)."""
+    the resonance ring at 4 Hz by 0.1 mm on the nonlinear plant). ``design_model`` is the
+    model designed from."""
     if getattr(design_model, "kind", "plant") == "identified":
         return DampedDeadBeat(design_model, design_step_m=step_m, input_noise_V=1.0)
     return DampedDeadBeat(design_model, design_step_m=step_m)

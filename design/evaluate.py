@@ -60,6 +60,9 @@ class ControllerEvaluation:
     plant verification that gates (:func:`gating_failures`); ``passed`` is True without any.
     ``plant_verification`` is the linear law on the plant's linearisations
     (:func:`tlw.design.verification.verify_on_plant`), None for a controller without one.
+    ``name`` is the controller's, ``margins`` its :func:`controller_margins`, ``warnings``
+    the design's warnings, ``timings_s`` the design time and the whole evaluation's
+    (``design_s``, ``total_s``) [s], ``mass_results`` the (factor, result) runs of the mass sweep and ``nominal_verdict`` the verdict of the nominal run.
     """
 
     name: str
@@ -82,9 +85,9 @@ class ControllerEvaluation:
 
 
 def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
-    """The figures of one run: the verdict's (against the reference; settling time and offset
-    only for a settled run) and the effort and error integrals, plus the stepinfo figures
-    against the output's own final value under names that say so."""
+    """The figures of one run ``result``: the ``verdict``'s (against the reference; settling
+    time and offset only for a settled run) and the effort and error integrals, plus the
+    stepinfo figures against the output's own final value under names that say so."""
     m = result.step_metrics()
     row = {"status": verdict.status, "passed": verdict.passed,
            "overshoot_pct": verdict.overshoot_pct, "rise_time_s": verdict.rise_time_s,
@@ -106,13 +109,15 @@ def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
 
 
 def judged_run(controller, params, scenario: Scenario) -> tuple[ClosedLoopResult, Verdict]:
-    """Run and judge: :func:`run_closed_loop` then :func:`tlw.design.verdict.judge`."""
+    """Run ``controller`` on the plant ``params`` through ``scenario`` and judge:
+    :func:`run_closed_loop` then :func:`tlw.design.verdict.judge`."""
     result = run_closed_loop(controller, params, scenario)
     return result, judge(result)
 
 
 def gating_failures(pv: PlantVerification, params) -> tuple[list[str], list[str]]:
-    """Which plant-verification failures fail the design, and which are warnings.
+    """Which failures of the plant verification ``pv`` of the plant ``params`` fail the design,
+    and which are warnings.
 
     Fails: a closed loop unstable at ANY plant point (the feedback loop's poles; an unstable
     reference path of the law too), and margins below the targets at the design's own task
@@ -134,9 +139,10 @@ def gating_failures(pv: PlantVerification, params) -> tuple[list[str], list[str]
 
 
 def controller_margins(controller, dm: DesignModel) -> dict | None:
-    """Margins of the loop broken at the plant input, for controllers with a linear law
-    (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a JSON-able dict; None otherwise.
-    These are the DESIGN MODEL's margins; the plant's are in the plant verification."""
+    """Margins of the loop of ``controller`` broken at the plant input of ``dm``, for
+    controllers with a linear law (``loop_transfer(dm)``, or a PID's ``to_tf()``), as a
+    JSON-able dict; None otherwise. These are the DESIGN MODEL's margins; the plant's are in the
+    plant verification."""
     law = controller.measurement_law()
     stroke_only = (law is not None and np.isclose(float(law.dt), dm.sample_time_s, rtol=1e-9)
                    and not np.any(np.asarray(law.B)[:, 2:]) and not np.any(np.asarray(law.D)[:, 2:]))
@@ -177,6 +183,9 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
 
     ``on_design``: None, or ``callable(controller)`` called with the designed controller before
     its first run (an export of the design as designed, without designing it twice).
+    ``scenario`` is the nominal run; ``mass_factors`` scale the load mass of the mass sweep,
+    ``forces_N`` [N] are the external forces of the force sweep and ``disturbances_N`` [N]
+    the force steps of the disturbance runs.
     """
     t0 = time.perf_counter()
     controller = build_controller(name, dm)
@@ -234,7 +243,9 @@ def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT
                      mass_factors: Sequence[float] = MASS_FACTORS) -> pd.DataFrame:
     """An adaptive controller over the mass sweep from a WARM start: at each mass it first
     runs the step once to learn, then ``restart()`` (histories cleared, estimate kept) and the
-    judged run. The evaluation's own sweep is the cold start (reset before each run)."""
+    judged run. The evaluation's own sweep is the cold start (reset before each run).
+    ``name`` is the controller designed from ``dm``, ``scenario`` the run and ``mass_factors``
+    the load-mass factors."""
     controller = build_controller(name, dm)
     if not hasattr(controller, "restart"):
         raise DesignError(f"{name}: expected an adaptive controller with restart(), got "
@@ -254,7 +265,9 @@ def matched_deadbeat_sweep(pi: ControllerEvaluation, deadbeat: ControllerEvaluat
     """The dead-beat slowed to the PI's speed, over the mass sweep: its period scaled by the
     ratio of the two nominal rise times (a finite-settling response's rise time is
     proportional to its period), so that the comparison of sensitivities is at comparable
-    bandwidth, not a fast dead-beat against a slow PI. Returns (period [s], sweep)."""
+    bandwidth, not a fast dead-beat against a slow PI. Returns (period [s], sweep).
+    ``pi`` and ``deadbeat`` are the two evaluations, ``dm`` the design model, ``scenario``
+    the run and ``mass_factors`` the load-mass factors."""
     from .deadbeat import DampedDeadBeat
     rise_pi, rise_db = pi.nominal_metrics["rise_time_s"], deadbeat.nominal_metrics["rise_time_s"]
     period = deadbeat.description.get("control_sample_time_s")
@@ -271,9 +284,9 @@ def matched_deadbeat_sweep(pi: ControllerEvaluation, deadbeat: ControllerEvaluat
 
 
 def relative_spread(frame: pd.DataFrame, key: str, nominal: float | None) -> float | None:
-    """(max - min) / |nominal| of a metric over a sweep; None if any run lacks the figure
-    (a run that did not settle has no settling time: the sweep is not comparable) or the
-    nominal is zero or missing."""
+    """(max - min) / |nominal| of the metric ``key`` over the sweep ``frame``; None if any run
+    lacks the figure (a run that did not settle has no settling time: the sweep is not
+    comparable) or the nominal is zero or missing."""
     values = pd.to_numeric(frame[key], errors="coerce").to_numpy(dtype=float)
     if values.size == 0 or not np.all(np.isfinite(values)) or not nominal:
         return None
@@ -301,7 +314,8 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
     0.5x-2x load-mass sweep, computed only when every run of the sweep settled.
     ``adaptive_warm`` (:func:`warm_start_sweep`) adds the adaptive controller's warm start
     to finding (b) beside its cold start; ``deadbeat_matched`` (:func:`matched_deadbeat_sweep`)
-    the dead-beat at the PI's speed to finding (d).
+    the dead-beat at the PI's speed to finding (d). ``evaluations`` are the controllers'
+    :class:`ControllerEvaluation` by name; ``resolution_m`` [m] is the encoder's resolution.
     """
     ev = evaluations
     out = []
@@ -355,24 +369,25 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
             "fuzzy's steady-state offset against the others' (not settled counts as inaccurate)",
             {"fuzzy_abs_offset_m": f, "rank_by_offset": ranked})
     if "deadbeat" in ev and "pi" in ev:
-        comparisons = {"at its own tuning": ev["deadbeat"].mass_sweep}
+        comparisons = {"deadbeat_own_tuning": ev["deadbeat"].mass_sweep}
         if deadbeat_matched is not None:
             period, frame = deadbeat_matched
-            comparisons[f"slowed to the PI's rise time ({1e3 * period:.0f} ms period)"] = frame
+            comparisons["deadbeat_slowed_to_pi_rise_time"] = frame
         verdicts, evidence = [], {"pi": {"relative_spread": sweep["pi"], "failed_runs": failed["pi"]}}
+        if deadbeat_matched is not None:
+            evidence["deadbeat_slowed_period_s"] = float(deadbeat_matched[0])
         for label, frame in comparisons.items():
             nominal = frame.loc[(frame["mass_factor"] - 1.0).abs().idxmin()]
             spread = {k: relative_spread(frame, k, nominal[k]) for k in ("settling_time_s",
                                                                          "overshoot_pct", "iae")}
             keys = [k for k in spread if spread[k] is not None and sweep["pi"][k] is not None]
             verdicts.append(None if not keys else all(spread[k] < sweep["pi"][k] for k in keys))
-            evidence[f"deadbeat {label}"] = {
+            evidence[label] = {
                 "relative_spread": spread, "compared": keys,
                 "failed_runs": int((~frame["passed"].astype(bool)).sum())}
         # Judged at comparable speed when the slowed dead-beat is there: a dead-beat seven
         # times faster than the PI is a different task, reported beside it.
         holds = verdicts[-1]
-        del pi_frame, pi_nom
         add("(d) dead-beat is less sensitive to parameter changes than PI", holds,
             "relative spread (max - min) / nominal over the 0.5x-2x mass sweep of every figure "
             "both sweeps have for every run (settling time only if all settled; IAE and "

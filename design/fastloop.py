@@ -446,6 +446,8 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
     scenario : Scenario
     rtol : float
         Relative tolerance of the plant integrator.
+    reset : bool
+        Reset the controller before the run.
 
     Returns
     -------

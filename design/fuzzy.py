@@ -70,8 +70,8 @@ _N_OUT = 601
 
 
 def diagonal_rule_table(n_sets: int) -> np.ndarray:
-    """The (n, n) table of output-set indices ``clip(i + j - (n - 1)/2, 0, n - 1)``: rows are
-    the error's sets, columns the rate's (index 0 = NB).
+    """The (n, n) table, n = ``n_sets``, of output-set indices ``clip(i + j - (n - 1)/2, 0, n -
+    1)``: rows are the error's sets, columns the rate's (index 0 = NB).
 
     >>> diagonal_rule_table(5)[:, 2].tolist()    # DE = ZE: the output follows the error
     [0, 1, 2, 3, 4]
@@ -187,8 +187,9 @@ class FuzzyPD(Controller):
     @classmethod
     def from_pd_gains(cls, kp_V_per_m: float, kd_V_s_per_m: float, *, output_scale_V: float,
                       sample_time_s: float, **kwargs: Any) -> "FuzzyPD":
-        """The fuzzy PD whose slope at the origin is the PD ``kp e + kd de`` [V/m, V s/m],
-        saturating at ``output_scale_V``."""
+        """The fuzzy PD whose slope at the origin is the PD ``kp e + kd de`` (``kp_V_per_m``
+        [V/m], ``kd_V_s_per_m`` [V s/m]), saturating at ``output_scale_V``, called every
+        ``sample_time_s`` [s]; ``kwargs`` are further settings of the class."""
         if not (kp_V_per_m > 0 and kd_V_s_per_m > 0):
             raise DesignError(f"kp_V_per_m, kd_V_s_per_m: expected positive gains, got "
                               f"{kp_V_per_m}, {kd_V_s_per_m}")
@@ -218,13 +219,15 @@ class FuzzyPD(Controller):
         return out.reshape(E.shape)
 
     def infer(self, error_m, rate_m_per_s) -> np.ndarray:
-        """Direct inference (slow): the fuzzy part's command [V] for an error [m] and rate [m/s]."""
+        """Direct inference (slow): the fuzzy part's command [V] for an error ``error_m`` [m] and
+        rate ``rate_m_per_s`` [m/s]."""
         return self.output_scale_V * self._infer_normalised(
             np.asarray(error_m, float) / self.error_scale_m,
             np.asarray(rate_m_per_s, float) / self.rate_scale_m_per_s)
 
     def surface_at(self, error_m: float, rate_m_per_s: float) -> float:
-        """The bilinear interpolation of the precomputed surface [V] (what each sample uses)."""
+        """The bilinear interpolation of the precomputed surface [V] (what each sample uses) at
+        the error ``error_m`` [m] and rate ``rate_m_per_s`` [m/s]."""
         g = self.grid_points - 1
         x = (min(max(error_m / self.error_scale_m, -1.0), 1.0) + 1.0) * 0.5 * g
         y = (min(max(rate_m_per_s / self.rate_scale_m_per_s, -1.0), 1.0) + 1.0) * 0.5 * g

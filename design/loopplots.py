@@ -103,7 +103,8 @@ def _draw_bode(ax_mag: Axes, ax_ph: Axes, data) -> None:
 
 
 def plot_loop_bode(verification: PlantVerification) -> Figure:
-    """Bode of L at every point, gain and phase margins marked (module docstring)."""
+    """Bode of L at every point of ``verification``, gain and phase margins marked (module
+    docstring)."""
     v = _check(verification)
     fig = Figure(figsize=(8.0, 7.0), layout="constrained")
     ax_mag, ax_ph = fig.subplots(2, 1, sharex=True)
@@ -148,7 +149,8 @@ def _draw_nyquist(ax: Axes, data, verification: PlantVerification) -> None:
 
 
 def plot_nyquist(verification: PlantVerification) -> Figure:
-    """Nyquist of L near -1 with the disk-margin disks (module docstring)."""
+    """Nyquist of L near -1 with the disk-margin disks, at every point of ``verification``
+    (module docstring)."""
     v = _check(verification)
     fig = Figure(figsize=(7.0, 7.0), layout="constrained")
     _draw_nyquist(fig.subplots(), _responses(v), v)
@@ -179,7 +181,8 @@ def _draw_sensitivities(ax_s: Axes, ax_t: Axes, data) -> None:
 
 
 def plot_sensitivities(verification: PlantVerification) -> Figure:
-    """|S| and |T| at the plant input at every point, peaks marked (module docstring)."""
+    """|S| and |T| at the plant input at every point of ``verification``, peaks marked (module
+    docstring)."""
     v = _check(verification)
     fig = Figure(figsize=(11.0, 4.5), layout="constrained")
     ax_s, ax_t = fig.subplots(1, 2, sharex=True)
@@ -189,7 +192,8 @@ def plot_sensitivities(verification: PlantVerification) -> Figure:
 
 
 def plot_loop_views(verification: PlantVerification) -> Figure:
-    """Bode of L (left column), Nyquist (top right), |S| and |T| (bottom right, two axes)."""
+    """Bode of L (left column), Nyquist (top right), |S| and |T| (bottom right, two axes) of
+    ``verification``."""
     v = _check(verification)
     data = _responses(v)
     fig = Figure(figsize=(13.0, 9.0), layout="constrained")

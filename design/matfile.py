@@ -97,9 +97,10 @@ def _field(name: str) -> str:
 
 
 def parameter_variables(description: Mapping[str, Any]) -> dict[str, float]:
-    """The scalar settings of ``controller.describe()`` as MATLAB struct fields with units in
-    their names (nested dicts flattened, e.g. ``fine_kp_V_per_m``); booleans, text, lists and
-    None left out (the law and the ``nonlinear`` fields hold what they say)."""
+    """The scalar settings of ``description`` (``controller.describe()``) as MATLAB struct
+    fields with units in their names (nested dicts flattened, e.g. ``fine_kp_V_per_m``);
+    booleans, text, lists and None left out (the law and the ``nonlinear`` fields hold what they
+    say)."""
     out: dict[str, float] = {}
 
     def walk(d: Mapping[str, Any], path: tuple[str, ...]) -> None:
@@ -231,7 +232,8 @@ def controller_mat_variables(controller: Controller, *, name: str | None = None,
                              file_name: str | None = None,
                              source_model_sha256: str | None = None) -> dict:
     """The MATLAB variables of a controller (module docstring). ``name`` defaults to its
-    ``describe()["controller"]``; ``file_name`` (for ``howto``) to ``<name>.mat``."""
+    ``describe()["controller"]``; ``file_name`` (for ``howto``) to ``<name>.mat``;
+    ``source_model_sha256`` is the SHA-256 of the model file it was designed from."""
     if not isinstance(controller, Controller):
         raise MatFileError(f"controller: expected a tlw.design.base.Controller, got {type(controller).__name__}")
     description = controller.describe()
@@ -258,7 +260,7 @@ def controller_mat_bytes(variables: Mapping[str, Any], *,
                          source_model_sha256: str | None = None) -> bytes:
     """The .mat file of :func:`controller_mat_variables` as bytes, for outputs written together
     (``tlw design``: the variables come from a worker process, the model file's hash is
-    known to the caller)."""
+    known to the caller); ``source_model_sha256`` goes into the header when given."""
     if source_model_sha256 is not None:
         variables = {**variables, "tlw": {**variables["tlw"], "source_model_sha256": source_model_sha256}}
     return mat_bytes(variables)
@@ -267,8 +269,9 @@ def controller_mat_bytes(variables: Mapping[str, Any], *,
 def write_controller_mat(controller: Controller, path: str | os.PathLike[str], force: bool = False, *,
                          name: str | None = None,
                          model_file: str | os.PathLike[str] | None = None) -> Path:
-    """Write a controller as a .mat file atomically (module docstring); ``model_file``: the
-    model file it was designed from (its SHA-256 is recorded)."""
+    """Write a controller as the .mat file ``path`` atomically (module docstring), replacing an
+    existing file only with ``force``; ``name`` as for :func:`controller_mat_variables`;
+    ``model_file``: the model file it was designed from (its SHA-256 is recorded)."""
     target = check_mat_path(path, force=force)
     sha = None if model_file is None else file_sha256(model_file)
     return write_mat(target, controller_mat_variables(controller, name=name, file_name=target.name,

@@ -51,7 +51,8 @@ class StepMetrics:
     rise_time_s : from the first crossing of y0 + 10 % step to the first of y0 + 90 % step
     settling_time_s : the last time |y - y_final| > threshold |step| (stepinfo's 2 %), from the
         step; 0 if never outside, NaN if still outside at the end
-    peak : y at the largest excursion sign(step) (y - y0); peak_time_s its time from the step
+    peak : y at the largest excursion sign(step) (y - y0)
+    peak_time_s : its time from the step [s]
     own_final_value : the mean of y over the last 5 % of the record
     overshoot_own_final_pct, rise_time_own_final_s, settling_time_own_final_s : the same
         figures against ``own_final_value`` (MATLAB ``stepinfo(y, t)`` without yfinal); they
@@ -121,7 +122,8 @@ def step_metrics(t, y, r, u=None, *, settling_threshold: float = 0.02,
     Parameters
     ----------
     t : (n,) increasing times [s]
-    y : (n,) response; r : (n,) or scalar reference, same unit
+    y : (n,) response
+    r : (n,) or scalar reference, same unit
     u : (n,) command [V] or None (no effort figures)
     settling_threshold : band half-width as a fraction of |step| (MATLAB's default 0.02)
     rise : the rise-time limits as fractions of the step (MATLAB's default 10-90 %)
@@ -133,7 +135,10 @@ def step_metrics(t, y, r, u=None, *, settling_threshold: float = 0.02,
     y_initial : the value before the step, default y at the step (MATLAB's ``stepinfo`` of a
         system object takes 0, the rest state before a response with feedthrough jumps)
 
-    See :class:`StepMetrics` for the definitions. Raises :class:`DesignError` for bad input.
+    Returns
+    -------
+    StepMetrics
+        See :class:`StepMetrics` for the definitions. Raises :class:`DesignError` for bad input.
     """
     t = _vector("t", t)
     n = t.size
@@ -217,8 +222,9 @@ class Margins:
     peak_sensitivity, peak_sensitivity_frequency_rad_s : Ms = max |1 / (1 + L)| and where
     bandwidth_rad_s : the first frequency where |T| = |L / (1 + L)| falls 3 dB below |T(0)|
     closed_loop_stable : the poles of L / (1 + L) in the open left half-plane / unit disc
-    gain_margins, gain_margin_frequencies_rad_s, phase_margins_deg, crossover_frequencies_rad_s,
-    delay_margins_s, delay_margins_samples : every crossing, by increasing frequency
+    gain_margins, gain_margin_frequencies_rad_s : every phase crossing, by increasing frequency
+    phase_margins_deg, crossover_frequencies_rad_s : every gain crossing, by increasing frequency
+    delay_margins_s, delay_margins_samples : every gain crossing, by increasing frequency
     sample_time_s : the loop's sample time [s] (None for continuous)
     """
 

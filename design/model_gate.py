@@ -50,8 +50,9 @@ def _fits(figures: dict) -> list[tuple[str, float]]:
 
 
 def check_model(path: str | Path, model: LinearModel, *, accept_risk: bool = False) -> list[str]:
-    """The model gate (see the module docstring). Returns the warnings; raises DesignError
-    with the first reason to refuse the model unless ``accept_risk``."""
+    """The model gate (see the module docstring) of ``model`` read from the model file
+    ``path``. Returns the warnings; raises DesignError with the first reason to refuse the
+    model unless ``accept_risk``."""
     figures = json.loads(Path(path).read_text()).get("figures") or {}
     name = Path(path).name
     refusals, warnings = [], []

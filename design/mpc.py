@@ -173,8 +173,10 @@ class MPC(Controller):
     terminal_cost : {"dare", "output"}
         Riccati cost-to-go, or the stage weight at ``k = N``.
     offset_free : {"disturbance", "integral"}
-        Disturbance model and target, or an integral of the tracking error (weight
-        ``Q_integral`` [1/(m s)^2]) with a plain Kalman filter.
+        Disturbance model and target, or an integral of the tracking error with a plain
+        Kalman filter.
+    Q_integral : float
+        Weight of the error integral with ``offset_free="integral"`` [1/(m s)^2].
     observer : KalmanSettings or None
         The observer's noise model; None: the defaults.
     dead_zone : bool
@@ -414,7 +416,7 @@ class MPC(Controller):
 
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:
         """The loop broken at the plant input, L(z) = -C(z) G(z), with C the unconstrained law
-        of :meth:`controller_ss`."""
+        of :meth:`controller_ss` and G the ``sys_d`` of ``design_model`` (default the design's)."""
         plant = (design_model or self.design_model).sys_d
         return -control.series(plant, self.controller_ss())
 
@@ -638,6 +640,25 @@ class MPC(Controller):
         self.status_log_.append(f"fallback ({status}): clipped LQ")
         return min(max(u, -self.input_limit_V), self.input_limit_V)
 
+    @property
+    def active_set_(self) -> tuple[int, ...] | None:
+        """The last sample's active constraints in the dense solver's numbering (``j < m``: row
+        ``j`` of the QP at its lower bound, ``j >= m``: row ``j - m`` at its upper one, ``m``
+        rows): the rows of the solution within 1e-9 (relative, in the solver's scaled units)
+        of a bound -- the solver's own working set rests on them to about 1e-14, every other
+        row is 1e-7 or more away. ``()`` after the unconstrained shortcut; None before the
+        first sample, after a fallback and on the other solvers."""
+        if self.solver != "active-set" or not self.status_log_ or self.status_log_[-1] not in (
+                "unconstrained", "solved"):
+            return None
+        if self.status_log_[-1] == "unconstrained":
+            return ()
+        d = self._dense
+        bound = np.concatenate([self._l, -self._u]) * d.scale
+        finite = np.isfinite(bound)
+        gap = np.abs(d.normals[finite] @ self._x_out - bound[finite]) / (1.0 + np.abs(bound[finite]))
+        return tuple(int(j) for j in np.flatnonzero(finite)[gap <= 1e-9])
+
     # ----------------------------------------------------------------------------------- report
     def describe(self) -> dict[str, Any]:
         """Horizon, weights, constraint set, solver and the fallback count, JSON-able."""
@@ -729,7 +750,8 @@ class OwnMargins:
     """Margins of the MPC's unconstrained law (observer included) around its design model,
     the loop broken at the plant input: the smallest |gain margin| over every phase crossover
     [dB], the smallest |phase margin| over every gain crossover [deg], the balanced disk
-    margin, and whether the closed loop's poles are inside the unit circle."""
+    margin, and whether the closed loop's poles are inside the unit circle: ``gain_margin_dB``,
+    ``phase_margin_deg``, ``disk_margin`` and ``stable``."""
 
     gain_margin_dB: float
     phase_margin_deg: float
@@ -737,7 +759,8 @@ class OwnMargins:
     stable: bool
 
     def shortfall(self, targets: dict[str, float]) -> float:
-        """The worst margin as a fraction of its target (>= 1: all met; -inf if unstable)."""
+        """The worst margin as a fraction of its target in ``targets`` (keys gain_margin_dB,
+        phase_margin_deg, disk_margin; >= 1: all met; -inf if unstable)."""
         if not self.stable:
             return -math.inf
         ratios = (abs(self.gain_margin_dB) / targets["gain_margin_dB"],

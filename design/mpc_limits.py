@@ -96,7 +96,8 @@ _PLANT_ORDER = {"none": 4, "first": 5, "second": 6}   # states of the plant's li
 
 
 def valve_rate_limit_V_per_sample(design_model: DesignModel) -> float | None:
-    """The command-rate limit the valve needs [V per sample], or None (see :class:`MPC`).
+    """The command-rate limit the valve needs [V per sample] with ``design_model``, or None (see
+    :class:`MPC`).
 
     None when the valve follows the command at once (``spool_model = "none"``, the paper's
     valve) or when the design model carries the spool's states (it has as many states as the

@@ -41,8 +41,8 @@ __all__ = ["balance", "PredictionModel", "CondensedQP", "prediction_model", "con
 def balance(a: np.ndarray, b: np.ndarray, c: np.ndarray, n_samples: int = 1000
             ) -> tuple[np.ndarray, ...]:
     """Diagonal similarity ``x = T x_b`` that gives every state the size of its response to a
-    unit input step over ``n_samples`` samples (powers of two, so exact); returns
-    ``(A_b, B_b, C_b, t)`` with ``T = diag(t)``."""
+    unit input step over ``n_samples`` samples (powers of two, so exact), for the system
+    ``a, b, c``; returns ``(A_b, B_b, C_b, t)`` with ``T = diag(t)``."""
     n = a.shape[0]
     x = np.zeros(n)
     peak = np.zeros(n)
@@ -63,7 +63,8 @@ class PredictionModel:
     ``a, b`` : the plant (balanced); ``c`` (1, n); ``bd`` (n,), ``cd`` : the disturbance;
     ``az (nz, nz), bz (nz,)`` : the controller state ``z = [x; u_prev (; xi)]``;
     ``qz (nz, nz), sz (nz,), rz`` : ``l = z' Qz z + 2 z' Sz u + Rz u^2``; ``pz (nz, nz)`` : the
-    terminal weight; ``cz (nz,)`` : the stroke from ``z``.
+    terminal weight; ``cz (nz,)`` : the stroke from ``z``; ``integral`` : whether ``z`` carries
+    the error integral ``xi``.
     """
 
     a: np.ndarray
@@ -84,7 +85,11 @@ class PredictionModel:
 def prediction_model(a, b, c, *, q_output: float, q_velocity: float, r_rate: float,
                      r_input: float, disturbance: str, integral_weight: float | None,
                      sample_time_s: float, terminal: str) -> PredictionModel:
-    """Build :class:`PredictionModel` (see the module docstring for the meaning of each term).
+    """Build :class:`PredictionModel` of the plant ``a, b, c`` at ``sample_time_s`` [s] (see the
+    module docstring for the meaning of each term): weights ``q_output`` [1/m^2] of the
+    stroke, ``r_rate`` and ``r_input`` [1/V^2] of the input's change and distance to the
+    target; ``disturbance`` "input" or "output"; ``integral_weight`` [1/(m s)^2] of the error
+    integral (None: no integral); ``terminal`` "dare" or "output".
 
     ``q_velocity`` [s^2/m^2] weights the stroke rate over the next sample,
     ``(y_k+1 - y_k) / Ts = (C (A - I) x_k + C B u_k) / Ts`` (exact in the deviations, since
@@ -125,8 +130,8 @@ def prediction_model(a, b, c, *, q_output: float, q_velocity: float, r_rate: flo
 
 
 def dare_terminal(az, bz, qz, sz, rz) -> np.ndarray:
-    """The infinite-horizon cost-to-go ``P`` of the stage cost (scipy's DARE with the cross
-    term)."""
+    """The infinite-horizon cost-to-go ``P`` of the stage cost ``z' qz z + 2 z' sz u + rz u^2``
+    of the system ``az, bz`` (scipy's DARE with the cross term)."""
     p = sla.solve_discrete_are(az, bz[:, None], qz, np.array([[rz]]), s=sz[:, None])
     return 0.5 * (p + p.T)
 
@@ -137,7 +142,8 @@ class CondensedQP:
     ``y~ = Phi_y z~0 + Gamma_y U~`` [m] at ``k = 1..N`` and then at every ``stride``-th sample of
     the look-ahead (``tail`` samples after ``N``, under the LQ law); ``k_lq`` (nz,) the first
     row of the unconstrained minimiser ``U~* = -H^-1 F z~0`` (the finite-horizon LQ gain) and
-    ``kfull`` (N, nz) all of it; ``tail_map`` the look-ahead's strokes from ``z~_N``."""
+    ``kfull`` (N, nz) all of it; ``tail_map`` the look-ahead's strokes from ``z~_N``. The
+    fields ``h``, ``f``, ``phi_y``, ``gamma_y`` are H, F, Phi_y, Gamma_y."""
 
     h: np.ndarray
     f: np.ndarray
@@ -153,7 +159,8 @@ class CondensedQP:
 
 def condense(model: PredictionModel, horizon: int, *, tail: int = 0, stride: int = 5
              ) -> CondensedQP:
-    """Eliminate the states: ``Z = Phi z0 + Gamma U`` stacked over ``k = 0 .. N``.
+    """Eliminate the states of ``model``: ``Z = Phi z0 + Gamma U`` stacked over ``k = 0 .. N``
+    (``N = horizon``), the look-ahead's strokes every ``stride`` samples.
 
     The look-ahead extends the stroke predictions past the horizon with the inputs of the
     infinite-horizon LQ law ``u~ = K z~`` ("dual-mode" prediction, Rossiter, Kouvaritakis &
@@ -199,9 +206,10 @@ def condense(model: PredictionModel, horizon: int, *, tail: int = 0, stride: int
 
 
 def target_map(model: PredictionModel) -> tuple[np.ndarray, np.ndarray]:
-    """The steady state ``(x_s, u_s)`` for a stroke reference ``r`` and a disturbance ``d`` [m, V]:
-    ``[I - A, -B; C, 0] [x_s; u_s] = [Bd d; r - Cd d]`` (Muske & Badgwell, J. Process Control 12,
-    2002). Returns ``(m_r, m_d)`` with ``[x_s; u_s] = m_r r + m_d d``."""
+    """The steady state ``(x_s, u_s)`` of ``model`` for a stroke reference ``r`` and a
+    disturbance ``d`` [m, V]: ``[I - A, -B; C, 0] [x_s; u_s] = [Bd d; r - Cd d]`` (Muske &
+    Badgwell, J. Process Control 12, 2002). Returns ``(m_r, m_d)`` with ``[x_s; u_s] = m_r r +
+    m_d d``."""
     n = model.a.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = np.eye(n) - model.a
@@ -219,7 +227,9 @@ def kalman_gain(a, b, c, bd, cd, *, input_noise: float, disturbance_noise: float
     """Steady-state Kalman gain of the (augmented) model in filtered form: the correction
     ``x^_k|k = x^_k|k-1 + L (y_k - y^_k|k-1)``. Process noise enters at the plant input (std
     ``input_noise`` [V]) and, with the disturbance state, as a random walk of ``d``
-    (``disturbance_noise`` per sample) [V or m]; ``measurement_noise`` [m] on the stroke."""
+    (``disturbance_noise`` per sample) [V or m]; ``measurement_noise`` [m] on the stroke. The
+    plant is ``a, b, c``, the disturbance enters through ``bd`` and ``cd``, and
+    ``with_disturbance`` adds its state."""
     n = a.shape[0]
     if with_disturbance:
         # Pannocchia & Rawlings (2003), eq. 7: rank [I - A, -Bd; C, Cd] = n + 1, numerically:
@@ -251,9 +261,9 @@ STROKE_UNIT_M = 1e-6
 
 
 def constraint_matrix(qp: CondensedQP, *, rate: bool, stroke: bool) -> np.ndarray:
-    """Rows of ``l <= A v <= u`` over ``v = [U~; eps]`` (``eps`` [um], the stroke slack, only
-    with ``stroke``): the input ``U~`` (N rows); its rate (N rows: ``u~_0 - u~_prev``, then
-    ``u~_k - u~_k-1``); the stroke in [um] ``Gamma_y U~ + eps >= lo`` and
+    """Rows of ``l <= A v <= u`` of the condensed ``qp`` over ``v = [U~; eps]`` (``eps`` [um],
+    the stroke slack, only with ``stroke``): the input ``U~`` (N rows); its rate (N rows:
+    ``u~_0 - u~_prev``, then ``u~_k - u~_k-1``); the stroke in [um] ``Gamma_y U~ + eps >= lo`` and
     ``Gamma_y U~ - eps <= hi`` (one row each per prediction of ``Gamma_y``); ``eps >= 0``."""
     n_h = qp.h.shape[0]
     nv = n_h + int(stroke)
@@ -278,7 +288,11 @@ def cvxpy_problem(model: PredictionModel, horizon: int, m_r: np.ndarray, m_d: np
     """The same MPC as a sparse cvxpy problem (states as variables), with Parameters for the
     estimate ``x_hat`` (n), the disturbance ``d``, the clipped reference ``r``, the previous
     input ``u_prev``, the integral ``xi`` and the stroke bounds ``lo, hi`` (deviations, [m]).
-    Returns ``(problem, parameters dict, u variable)``; DPP, so it is canonicalised once."""
+    Returns ``(problem, parameters dict, u variable)``; DPP, so it is canonicalised once.
+    ``model`` over ``horizon`` samples, targets ``m_r``, ``m_d`` of :func:`target_map`, the
+    input limit ``input_limit_V`` [V] and rate limit ``rate_limit_V`` [V per sample, None:
+    none], the stroke limits (``stroke``) with the slack weights ``slack_l1`` [1/m] and
+    ``slack_l2`` [1/m^2], and the look-ahead ``tail_map`` of :class:`CondensedQP`."""
     import cvxpy as cp   # optional dependency: only the solver="cvxpy" path needs it
 
     n, n_h, nz = model.a.shape[0], horizon, model.az.shape[0]
@@ -336,7 +350,8 @@ def _psd_factor(w: np.ndarray) -> np.ndarray:
 class DenseQP:
     """``min 1/2 v' P v + q' v`` s.t. ``l <= A v <= u`` with the factors that the dual
     active-set method needs, computed once: the one-sided normals ``N = [A; -A]`` scaled to
-    unit ``P^-1``-norm (``scale``), ``P^-1 N'`` and the Gram matrix ``N P^-1 N'``."""
+    unit ``P^-1``-norm (``scale``), ``P^-1 N'`` and the Gram matrix ``N P^-1 N'``: the fields
+    ``p_inv``, ``normals``, ``hn`` and ``gram``."""
 
     p_inv: np.ndarray
     normals: np.ndarray
@@ -346,7 +361,8 @@ class DenseQP:
 
 
 def dense_qp(p: np.ndarray, a: np.ndarray) -> DenseQP:
-    """Precompute :class:`DenseQP` for a positive definite ``P`` and the rows ``A``."""
+    """Precompute :class:`DenseQP` for a positive definite ``P`` (``p``) and the rows ``A``
+    (``a``)."""
     p_inv = np.linalg.inv(p)
     p_inv = 0.5 * (p_inv + p_inv.T)
     normals = np.vstack([a, -a])

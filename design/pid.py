@@ -62,6 +62,8 @@ class PID(Controller):
     feedforward : float
         Constant added to the law's output [V] (e.g. a holding offset; may be reassigned).
 
+    Notes
+    -----
     The settings are read-only after construction (a new gain means a new controller); only
     ``feedforward`` and ``tuning_`` may be reassigned.
     """
@@ -269,7 +271,7 @@ class PID(Controller):
 
 
 def PI(kp: float, ki: float, **kwargs: Any) -> PID:  # noqa: N802 (reads as the controller's name)
-    """A PI: :class:`PID` with kd = 0 (same keywords)."""
+    """A PI: :class:`PID` with gains ``kp`` [V/m], ``ki`` [V/(m s)] and kd = 0 (same keywords)."""
     if "kd" in kwargs:
         raise TypeError("PI: unrecognized keyword(s): kd (use PID)")
     return PID(kp, ki, 0.0, **kwargs)

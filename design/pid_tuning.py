@@ -64,7 +64,29 @@ CROSSOVER_RULES = ("max-integral", "fastest")
 @dataclass(frozen=True)
 class PIDTuning:
     """What :func:`tune_pid` achieved on the discrete linear loop L = C G (margins on a 3000-point
-    grid from 1/30 of the lowest candidate crossover to Nyquist, crossings refined)."""
+    grid from 1/30 of the lowest candidate crossover to Nyquist, crossings refined).
+
+    Attributes
+    ----------
+    kind, rule : str
+        "pi" or "pid"; the crossover rule that chose the design.
+    crossover_rad_per_s, phase_margin_deg : float
+        The gain crossover with the smallest phase margin [rad/s], and that margin (min over
+        the gain crossovers of 180 - |arg L|) [deg].
+    gain_margin_dB, phase_crossover_rad_per_s : float
+        Gain increase to instability [dB] (inf: no phase crossover) and where (nan: none)
+        [rad/s].
+    gain_reduction_margin_dB : float
+        Gain decrease to instability [dB] (inf: not conditionally stable).
+    bandwidth_rad_per_s : float
+        Where the closed loop |T| is down 3 dB [rad/s] (nan: not on the grid).
+    closed_loop_poles : tuple of complex
+        Poles of the closed loop, z-plane.
+    target_phase_margin_deg, target_gain_margin_dB : float
+        The targets [deg, dB].
+    ti_td_ratio : float or None
+        Ti / Td of a PID.
+    """
 
     kind: str
     rule: str
@@ -301,8 +323,12 @@ def tune_pid(design_model: DesignModel | control.LTI, *, kind: str = "pi", phase
         The integral zero ki/kp must lie at or above this fraction of the crossover (Ti <= 1/(f wc));
         without it the "fastest" design meeting the phase margin is a P controller (ki -> 0). 0: off.
         Default: 0 for the "max-integral" choice (it maximises ki itself), else 0.2.
+    derivative_filter_N, setpoint_weight_b, setpoint_weight_c, anti_windup
+        Passed to :class:`~tlw.design.pid.PID`.
     dead_zone : DeadZoneCompensation, None or "model"
         "model": the inverse of the design model's dead zone (none for a bare LTI).
+    sample_time_s : float, optional
+        Sample time [s]; default the design model's (needed for a continuous LTI).
     command_limit_V : float, optional
         Default: the design model's (10 V for a bare LTI).
     search_range_rad_per_s : (float, float), optional

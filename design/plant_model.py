@@ -35,7 +35,29 @@ __all__ = ["DesignModel", "design_model_from_plant", "design_model_from_file"]
 
 @dataclass(frozen=True, eq=False)
 class DesignModel:
-    """command [V] -> stroke [m] at the operating point, continuous and at ``sample_time_s``."""
+    """command [V] -> stroke [m] at the operating point, continuous and at ``sample_time_s``.
+
+    Attributes
+    ----------
+    sys_c, sys_d : control.StateSpace
+        The continuous model (None if only a discrete one is known) and the discrete one.
+    sample_time_s : float
+        Sample time of ``sys_d`` [s].
+    params : PlantParams
+        The plant's parameters (stroke range, command limit, dead zone, stand).
+    operating_stroke_m : float
+        Stroke of the operating point [m].
+    source : str
+        Where the model came from, for messages and reports.
+    dead_zone_in_model : bool
+        The model already carries the dead zone's loss of gain (not compensated again).
+    input_delay_s : float
+        Input delay of the model [s].
+    notes : tuple of str
+        Notes on the model for the reports.
+    kind : {"plant", "identified"}
+        A linearisation of the physical model, or a linear model from stand data.
+    """
 
     sys_c: control.StateSpace | None
     sys_d: control.StateSpace
@@ -67,8 +89,8 @@ class DesignModel:
         return 0.0 if self.dead_zone_in_model else self.params.valve.dead_zone_V
 
     def with_sample_time(self, sample_time_s: float) -> "DesignModel":
-        """The same model at another sample time (a discrete model through its continuous
-        ZOH equivalent, :func:`_d2c`)."""
+        """The same model at another sample time ``sample_time_s`` [s] (a discrete model
+        through its continuous ZOH equivalent, :func:`_d2c`)."""
         sys_c = self.sys_c
         if sys_c is None:
             sys_c = control.ss(*_d2c(self.sys_d, self.sample_time_s))
@@ -81,7 +103,9 @@ class DesignModel:
 
 def design_model_from_plant(params: PlantParams, *, sample_time_s: float | None = None,
                             stroke_m: float | None = None) -> DesignModel:
-    """The plant linearised at the holding point (see the module docstring)."""
+    """The plant ``params`` linearised at the holding point at ``stroke_m`` [m] (default
+    mid-stroke), sampled at ``sample_time_s`` [s] (default the stand's), see the module
+    docstring."""
     g = params.geometry
     stroke = g.mid_stroke_m if stroke_m is None else stroke_m
     ts = 1.0 / params.stand.sample_rate_Hz if sample_time_s is None else sample_time_s
@@ -94,8 +118,9 @@ def design_model_from_plant(params: PlantParams, *, sample_time_s: float | None 
 
 def design_model_from_file(path: str | Path, params: PlantParams, *,
                            sample_time_s: float | None = None) -> DesignModel:
-    """An identified model file: a linear model (command -> stroke), or a grey-box model whose
-    parameters replace ``params`` and are then linearised."""
+    """The identified model file ``path``: a linear model (command -> stroke), or a grey-box
+    model whose parameters replace ``params`` and are then linearised; at ``sample_time_s``
+    [s] (default the model's)."""
     model = load_model(path)
     if isinstance(model, GreyBoxModel):
         dm = design_model_from_plant(model.params, sample_time_s=sample_time_s)

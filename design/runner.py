@@ -93,8 +93,12 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         The nonlinear plant, or the design model's ``sys_d`` (needs ``design_model`` at the
         controller's sample time; the measured pressures are then the holding steady state's,
         plus noise; no force disturbance).
+    design_model : DesignModel, optional
+        The linear plant of ``plant="linear"``.
     rtol : float
         Relative tolerance of the plant integrator.
+    reset : bool
+        Reset the controller before the run.
     path : "auto", "python" or "compiled"
         ``"compiled"``: the whole loop compiled (:mod:`tlw.design.fastloop`: every controller
         of the catalogue; the self-tuner's redesign steps call back into Python), the same run

@@ -319,7 +319,8 @@ def _phase_array(log, n_samples: int) -> np.ndarray:
 # ------------------------------------------------------------------ design
 def braking_deceleration(params, brake_fraction: float = 0.5) -> float:
     """Deceleration [m/s^2] of the braking profile: ``brake_fraction`` of
-    ``min(A_1, A_2) p_s / max_S M(S)`` (the module docstring), M over the stroke range."""
+    ``min(A_1, A_2) p_s / max_S M(S)`` (the module docstring), M over the stroke range of the
+    plant ``params``."""
     f = _positive("brake_fraction", brake_fraction)
     if f > 1.0:
         raise DesignError(f"brake_fraction: expected a fraction in (0, 1], got {brake_fraction}")
@@ -351,8 +352,8 @@ def _resonance_damping(a: np.ndarray) -> float:
 
 def pressure_feedback_gain(params, stroke_m: float, damping_ratio: float = 0.5,
                            filter_time_s: float = 0.2) -> tuple[float, control.StateSpace]:
-    """The dynamic force-feedback gain k_F [V/N] that gives the linearised axis (at the holding
-    point, dead zone compensated, without Coulomb friction, as :mod:`tlw.design.plant_model`) a
+    """The dynamic force-feedback gain k_F [V/N] that gives the linearised axis of ``params``
+    (at the holding point at ``stroke_m`` [m], dead zone compensated, without Coulomb friction, as :mod:`tlw.design.plant_model`) a
     resonance of ``damping_ratio``, and the continuous inner loop command [V] -> stroke [m]
     (states: the linearisation's, then the two stages of the force's high-pass, each of time
     constant ``filter_time_s`` [s])."""

@@ -78,7 +78,8 @@ BRYSON = {"stroke_m": 1e-3, "rate_m_per_s": 0.1, "pressure_Pa": 5e6, "integral_m
 
 @dataclass(frozen=True, eq=False)
 class FeedbackGains:
-    """u = -state_gain x - integral_gain x_i; ``poles`` of the augmented loop (z-plane)."""
+    """u = -state_gain x - integral_gain x_i; ``poles`` of the augmented loop (z-plane);
+    ``method`` "lqr" or "place", how the gains were found."""
 
     state_gain: np.ndarray
     integral_gain: float
@@ -169,7 +170,8 @@ def _place(A, B, poles) -> np.ndarray:
 
 
 def augment(A, B, C, sample_time_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """[[A, 0], [-Ts C, 1]] and [B; 0]: the plant with x_i+ = x_i + Ts (r - y)."""
+    """[[A, 0], [-Ts C, 1]] and [B; 0]: the plant with x_i+ = x_i + Ts (r - y), Ts =
+    ``sample_time_s`` [s]."""
     n = A.shape[0]
     aa = np.block([[A, np.zeros((n, 1))], [-sample_time_s * C[:1], np.ones((1, 1))]])
     return aa, np.vstack([B, np.zeros((1, B.shape[1]))])
@@ -208,9 +210,9 @@ def _zeros(A, B, C) -> np.ndarray:
 
 
 def near_cancelled(poles, zeros, tol: float = 1e-2) -> np.ndarray:
-    """Mask of the poles with a zero within ``tol`` |1 - p| (nearly uncontrollable or
-    unobservable from the stroke: a pole-zero pair of the continuous model closer than ``tol``
-    of the pole's magnitude, e.g. the cylinder's slow pressure-sum mode)."""
+    """Mask of the ``poles`` with one of the ``zeros`` within ``tol`` |1 - p| (nearly
+    uncontrollable or unobservable from the stroke: a pole-zero pair of the continuous model
+    closer than ``tol`` of the pole's magnitude, e.g. the cylinder's slow pressure-sum mode)."""
     poles, zeros = np.asarray(poles, complex), list(np.asarray(zeros, complex))
     mask = np.zeros(poles.size, bool)
     for i, p in enumerate(poles):
@@ -229,7 +231,8 @@ def default_poles(design_model: DesignModel, bandwidth_rad_s: float = 30.0, *,
     except that each open-loop pole a zero nearly cancels (:func:`near_cancelled`; the
     cylinder's slow pressure-sum mode) goes onto that zero: a small move that makes the
     cancellation exact, so that the stroke response has no slow creep, where moving it
-    anywhere else would cost huge pressure gains."""
+    anywhere else would cost huge pressure gains. ``design_model`` gives the plant and the
+    sample time Ts."""
     if not (math.isfinite(bandwidth_rad_s) and bandwidth_rad_s > 0):
         raise DesignError(f"bandwidth_rad_s: expected a positive bandwidth, got {bandwidth_rad_s}")
     A, B, C = _arrays(design_model.sys_d)
@@ -243,8 +246,8 @@ def default_poles(design_model: DesignModel, bandwidth_rad_s: float = 30.0, *,
 
 
 def place_gains(design_model: DesignModel, poles: Sequence[complex]) -> FeedbackGains:
-    """Gains placing the poles of the augmented loop (n states + integrator) at ``poles``
-    (z-plane, inside the unit circle, conjugate pairs)."""
+    """Gains placing the poles of the augmented loop (n states + integrator) of ``design_model``
+    at ``poles`` (z-plane, inside the unit circle, conjugate pairs)."""
     A, B, C, aa, ba, t = _design_arrays(design_model)
     p = _check_poles(poles, aa.shape[0])
     ks = _place(aa * t / t[:, None], ba / t[:, None], p)
@@ -260,7 +263,8 @@ def _is_physical(design_model: DesignModel) -> bool:
 
 def default_measured(design_model: DesignModel) -> tuple[str, ...]:
     """The channels a design observes by default: the stroke and both chamber pressures
-    (:data:`~tlw.design.base.MEASURED`) when the model has the plant's states, else the stroke.
+    (:data:`~tlw.design.base.MEASURED`) when ``design_model`` has the plant's states, else the
+    stroke.
 
     Why the pressures: when Coulomb friction holds the piston, the valve's flow only
     compresses the oil, so the chamber pressures integrate the command and the stroke barely
@@ -276,7 +280,8 @@ def default_measured(design_model: DesignModel) -> tuple[str, ...]:
 
 def bryson_weights(design_model: DesignModel) -> tuple[np.ndarray, float]:
     """Q (n+1, n+1) and R from :data:`BRYSON`: 1 / max^2 on the diagonal. A model whose states
-    are not the plant's gets the stroke weight on its output, C' C / max^2."""
+    are not the plant's gets the stroke weight on its output, C' C / max^2. For the augmented
+    ``design_model``."""
     A, B, C, aa, _, _ = _design_arrays(design_model)
     n = A.shape[0]
     q = np.zeros((n + 1, n + 1))
@@ -291,7 +296,8 @@ def bryson_weights(design_model: DesignModel) -> tuple[np.ndarray, float]:
 
 def lqr_gains(design_model: DesignModel, Q=None, R=None) -> FeedbackGains:
     """Discrete LQR of the augmented loop: minimises sum x_a' Q x_a + R u^2 (per sample) via
-    scipy.linalg.solve_discrete_are; Q (n+1, n+1) and R default to :func:`bryson_weights`."""
+    scipy.linalg.solve_discrete_are; Q (n+1, n+1) and R default to :func:`bryson_weights`.
+    For the augmented ``design_model``."""
     A, B, C, aa, ba, t = _design_arrays(design_model)
     q0, r0 = bryson_weights(design_model)
     q = q0 if Q is None else np.array(Q, float)
@@ -327,7 +333,7 @@ class LinearObserver:
         self.x_ = self._prior.copy()
 
     def update(self, y) -> np.ndarray:
-        """Correct with this sample's measured deviations (n_y,); returns x(k|k)."""
+        """Correct with ``y``, this sample's measured deviations (n_y,); returns x(k|k)."""
         self.x_ = self._prior + self.M @ (np.asarray(y, float) - self.C @ self._prior)
         return self.x_
 
@@ -342,7 +348,9 @@ class LinearObserver:
 
 
 def kalman_gain(A, C, Qw, Rv) -> tuple[np.ndarray, np.ndarray]:
-    """Steady-state M = P C' (C P C' + R)^-1 and the prior covariance P (DARE, balanced)."""
+    """Steady-state M = P C' (C P C' + R)^-1 and the prior covariance P (DARE, balanced) of the
+    system ``A``, ``C`` with process noise covariance ``Qw`` and measurement noise covariance
+    ``Rv`` (R)."""
     A, C = np.asarray(A, float), np.atleast_2d(C)
     t = balance_system(A, np.sqrt(np.abs(np.diag(Qw)))[:, None], C)
     a_s, c_s, q_s = A * t / t[:, None], C * t, np.asarray(Qw) / np.outer(t, t)
@@ -376,7 +384,8 @@ class KalmanObserver(LinearObserver):
     offset, flow-gain error), and for the plant's states the per-sample random increments of
     :data:`tlw.identify.kalman.DEFAULT_PROCESS_NOISE` (rate, pressures; given for 1 ms, scaled
     by Ts / 1 ms). Measurement noise: the stand's, sigma^2 + quantum^2 / 12 per channel
-    (Widrow & Kollar, Quantization Noise, 2008, ch. 4).
+    (Widrow & Kollar, Quantization Noise, 2008, ch. 4). ``design_model`` gives the model and
+    the stand; ``measured`` are the observed channels.
     """
 
     def __init__(self, design_model: DesignModel, *, measured=("stroke_m",),
@@ -409,9 +418,11 @@ class StateFeedback(Controller):
     design_model : DesignModel
         Designed at ``design_model.sample_time_s`` [s], the controller's sample time.
     method : {"lqr", "place"}
-        Gains of the augmented feedback: :func:`lqr_gains` (``Q`` (n+1, n+1), ``R``; default
-        :func:`bryson_weights`) or :func:`place_gains` (``poles``, n + 1 in the z-plane;
-        default :func:`default_poles`).
+        Gains of the augmented feedback: :func:`lqr_gains` or :func:`place_gains`.
+    poles : sequence of complex, optional
+        With ``method="place"``: n + 1 poles in the z-plane; default :func:`default_poles`.
+    Q, R : optional
+        With ``method="lqr"``: weights Q (n+1, n+1) and R; default :func:`bryson_weights`.
     reference_bandwidth_rad_s : float
         Bandwidth of the reference model's Bessel poles [rad/s] (``reference="model"``).
     reference : {"model", "direct"}
@@ -433,6 +444,10 @@ class StateFeedback(Controller):
         Kalman process noise on the command [V], 1 sigma per sample.
     command_limit_V : float, optional
         Saturation of the command [V]; default the valve's ``command_max_V``.
+    integral_gain_scale : float, optional
+        Factor in [0, 1] on the designed integral gain; default
+        :data:`STROKE_ONLY_INTEGRAL_SCALE` for an identified model observed from the stroke
+        alone, else 1.
     """
 
     name = "statefb"
@@ -541,7 +556,7 @@ class StateFeedback(Controller):
         controller from the measurement to the command (its Kalman filter, in filter form,
         driven by its own command, and the integrator). This is the LQG loop, whose margins can
         be far smaller than the state-feedback (LQ) loop's (Doyle 1978); 1 + L has the closed
-        loop's poles."""
+        loop's poles. ``design_model`` is not used (the law's own model is)."""
         if self.observer != "kalman":
             raise DesignError("loop_transfer: only for the linear Kalman observer")
         a, b, c = self.A, self.B, self.C
@@ -656,7 +671,8 @@ LQR_COMMAND_SCALES_V = tuple(float(u) for u in np.geomspace(10.0, 0.1, 9))
 class LoopMargins:
     """Margins of a loop L broken at the plant input: the smallest |gain margin| over every
     phase crossover [dB], the smallest |phase margin| over every gain crossover [deg], the
-    balanced disk margin alpha, and whether 1 + L has its zeros inside the unit circle."""
+    balanced disk margin alpha, and whether 1 + L has its zeros inside the unit circle:
+    ``gain_margin_dB``, ``phase_margin_deg``, ``disk_margin`` and ``stable``."""
 
     gain_margin_dB: float
     phase_margin_deg: float
@@ -664,13 +680,15 @@ class LoopMargins:
     stable: bool
 
     def meets(self, targets: dict[str, float]) -> bool:
-        """Stable and every margin at least its target (keys as :data:`MARGIN_RESERVE`)."""
+        """Stable and every margin at least its target in ``targets`` (keys as
+        :data:`MARGIN_RESERVE`)."""
         return bool(self.stable and abs(self.gain_margin_dB) >= targets["gain_margin_dB"]
                     and abs(self.phase_margin_deg) >= targets["phase_margin_deg"]
                     and self.disk_margin >= targets["disk_margin"])
 
     def shortfall(self, targets: dict[str, float]) -> float:
-        """The worst margin as a fraction of its target (>= 1: all met; -inf if unstable)."""
+        """The worst margin as a fraction of its target in ``targets`` (>= 1: all met; -inf if
+        unstable)."""
         if not self.stable:
             return -math.inf
         return min(abs(self.gain_margin_dB) / targets["gain_margin_dB"],
@@ -727,7 +745,8 @@ def loop_stability_margins(loop: control.StateSpace, n_per_decade: int = 400) ->
     margin alpha = 1 / max |S - 1/2|, S = 1 / (1 + L) (Seiler, Packard & Gahinet, "An
     introduction to disk margins", IEEE Control Systems Magazine 40(5), 2020). The same
     figures as :func:`tlw.design.metrics.loop_margins` and the plant verification's disk
-    margin, at a tenth of their cost, for a design search that evaluates many loops."""
+    margin, at a tenth of their cost, for a design search that evaluates many loops. The grid
+    has ``n_per_decade`` points per decade."""
     w = _loop_grid(loop, n_per_decade)
 
     def resp(ws):
@@ -886,5 +905,5 @@ def margin_tuned(design_model: DesignModel, method: str = "place", *,
     ctrl, v, score, margins = best
     ctrl.tuning_ = {"scalar": scalar, "value": float(v), "met": bool(score >= 1.0),
                     "reserve": reserve, "targets": targets,
-                    "margins": {f"mass x{f:g}": m.to_dict() for f, m in margins.items()}}
+                    "margins": [{"mass_factor": float(f), **m.to_dict()} for f, m in margins.items()]}
     return ctrl

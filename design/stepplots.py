@@ -70,7 +70,9 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
 
     The stroke is drawn as its deviation from the operating point the run starts at, in mm
     (a 10 mm step on a 2 m stroke is invisible otherwise); the reference likewise, dashed.
-    ``t_max_s`` [s] limits the time axis (default: the longest run).
+    ``t_max_s`` [s] limits the time axis (default: the longest run). ``results`` are the
+    :class:`~tlw.design.runner.ClosedLoopResult` runs, ``labels`` their legend names, ``title``
+    the figure's title.
     """
     if hasattr(results, "time_s"):
         results = [results]
@@ -121,7 +123,8 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
 
 def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
                        verdicts: Mapping[str, str] | None = None) -> Figure:
-    """The stroke deviation from the operating point of many controllers' runs against the
+    """The stroke deviation from the operating point of many controllers' runs ``results``
+    (name -> ClosedLoopResult) against the
     reference, at most four to a panel; ``verdicts`` (name -> short text) are added to the
     legend labels.
 

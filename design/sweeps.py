@@ -20,9 +20,9 @@ __all__ = ["inflated_mass_kg", "load_mass_variants", "sweep_load_mass", "sweep_e
 
 
 def inflated_mass_kg(params: PlantParams, stroke_m: float | None = None) -> float:
-    """The mass on the stroke coordinate, M = m_piston + (I_link + m_D l_CD^2) k3^2 [kg], with
-    k3 = 1 / (l_BC sin phi) (:func:`tlw.plant.kinematics.stroke_ratios`) at ``stroke_m``
-    (default mid-stroke)."""
+    """The mass on the stroke coordinate of the plant ``params``, M = m_piston + (I_link + m_D
+    l_CD^2) k3^2 [kg], with k3 = 1 / (l_BC sin phi) (:func:`tlw.plant.kinematics.stroke_ratios`)
+    at ``stroke_m`` (default mid-stroke)."""
     s = params.geometry.mid_stroke_m if stroke_m is None else float(stroke_m)
     k3 = float(stroke_ratios(params.geometry, s).k3)
     inertia = params.link.inertia_kg_m2 + params.load.payload_kg * params.geometry.l_cd_m ** 2
@@ -31,8 +31,8 @@ def inflated_mass_kg(params: PlantParams, stroke_m: float | None = None) -> floa
 
 def load_mass_variants(params: PlantParams, factors=np.linspace(0.5, 2.0, 11), *,
                        stroke_m: float | None = None) -> list[tuple[float, PlantParams]]:
-    """Parameter sets whose inflated mass at ``stroke_m`` (default mid-stroke) is ``f`` times
-    the nominal one, for each factor ``f``.
+    """Parameter sets, from ``params``, whose inflated mass at ``stroke_m`` (default mid-stroke)
+    is ``f`` times the nominal one, for each factor ``f`` of ``factors``.
 
     The inertia about C needed for ``f M`` is ``J = (f M - m_piston) / k3^2``. Where
     ``J >= I_link`` the extra inertia is a payload at D, ``m_D = (J - I_link) / l_CD^2`` (mass
@@ -99,6 +99,12 @@ def sweep_load_mass(controller: Controller | Callable[[PlantParams], Controller]
     as_frame : bool
         Return :func:`~tlw.design.metrics.sensitivity_table` of the step metrics (nominal: the
         factor 1, or the parameters' own payload) instead of the list of (value, result).
+    params : PlantParams
+        The nominal plant.
+    scenario : Scenario
+        The run at each mass.
+    rtol : float
+        Relative tolerance of the plant integrator.
     """
     if masses_kg is not None and factors is not None:
         raise DesignError("sweep_load_mass: expected masses_kg or factors, got both")
@@ -123,7 +129,9 @@ def sweep_external_force(controller: Controller | Callable[[PlantParams], Contro
     """The same (reset) controller over static external rod forces [N] (positive against
     extension, ``params.with_load(external_force_N=F)``; each run starts from the holding
     state under its force). Returns a list of (force, result), or with ``as_frame`` the
-    sensitivity table of the step metrics (nominal: the parameters' own force)."""
+    sensitivity table of the step metrics (nominal: the parameters' own force). ``forces_N``
+    are the forces [N], ``scenario`` the run at each, ``rtol`` the plant integrator's relative
+    tolerance."""
     values = [float(v) for v in np.atleast_1d(forces_N)]
     nominal = params.load.external_force_N
     if as_frame and nominal not in values:

@@ -105,7 +105,8 @@ class Verdict:
     status : one of :data:`STATUSES`
     passed : settled, no tail chatter, no end-stop contact
     failures : one line per failure, empty if passed
-    step_m : reference step [m]; duration_s : the run's length after the step [s]
+    step_m : reference step [m]
+    duration_s : the run's length after the step [s]
     overshoot_pct, rise_time_s : against the reference (the target)
     settling_time_s : last exit from the band about the reference, from the step [s]
         (settled runs only)
@@ -200,8 +201,9 @@ def _oscillation(t: np.ndarray, y: np.ndarray) -> tuple[float, float | None]:
 
 def is_settled(t: np.ndarray, y: np.ndarray, target_m: float, band_m: float, hold_s: float,
                limit_cycle_pp_m: float) -> bool:
-    """True when y is within band_m of target_m over the last hold_s and its peak-to-peak
-    there is at most limit_cycle_pp_m (the runner's stopping rule uses the same test)."""
+    """True when y (at the times ``t`` [s]) is within band_m of target_m over the last hold_s
+    and its peak-to-peak there is at most limit_cycle_pp_m (the runner's stopping rule uses the
+    same test)."""
     if t.size < 2 or t[-1] - t[0] < hold_s:
         return False
     k = int(np.searchsorted(t, t[-1] - hold_s))
@@ -333,7 +335,8 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
 
 
 def judge(result, settings: VerdictSettings = VerdictSettings()) -> Verdict:
-    """The verdict on a :class:`~tlw.design.runner.ClosedLoopResult` (its true stroke)."""
+    """The verdict on ``result``, a :class:`~tlw.design.runner.ClosedLoopResult` (its true
+    stroke), under the thresholds of ``settings``."""
     st = result.settings
     rng = st.get("stroke_range_m")
     if st.get("plant_failure") or result.time_s.size < 3:

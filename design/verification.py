@@ -101,7 +101,8 @@ class MarginTargets:
 
 @dataclass(frozen=True)
 class OperatingPointSpec:
-    """One plant linearisation: stroke [m], plant command [V] (0: holding), load-mass factor
+    """One plant linearisation, named ``label``: ``stroke_m`` [m], plant command ``command_V``
+    [V] (0: holding), load-mass factor ``mass_factor``
     (:func:`tlw.design.sweeps.load_mass_variants`; 1: the parameters as given)."""
 
     label: str
@@ -123,7 +124,8 @@ def default_operating_points(params: PlantParams, *, strokes_m: Sequence[float] 
                              moving_command_V: float = 0.2) -> tuple[OperatingPointSpec, ...]:
     """Holding at each of ``strokes_m`` [m]; holding at mid-stroke with each load-mass factor;
     extending and retracting at mid-stroke with the plant command +-(dead zone +
-    ``moving_command_V``) [V]."""
+    ``moving_command_V``) [V]: the points of the plant ``params``, with the load-mass
+    factors ``mass_factors``."""
     if not (math.isfinite(moving_command_V) and moving_command_V > 0):
         raise DesignError(f"moving_command_V: expected a positive command, got {moving_command_V}")
     g = params.geometry
@@ -216,7 +218,8 @@ def frequency_grid(sys: control.LTI, n_per_decade: int = 150) -> np.ndarray:
     """Log-spaced frequencies [rad/s] from two decades below the slowest to two above the
     fastest non-zero pole or zero (the equivalent s-plane roots of a discrete system), at most
     six decades below the top, denser across lightly damped modes; a discrete system's grid
-    ends at its Nyquist frequency pi/T."""
+    ends at its Nyquist frequency pi/T; for the system ``sys``, ``n_per_decade`` points per
+    decade."""
     ts = float(sys.dt) if sys.isdtime(strict=True) and sys.dt is not True else None
     roots = np.r_[sys.poles(), sys.zeros()].astype(complex)
     if ts is not None:
@@ -312,9 +315,10 @@ class PointVerification:
         reduced to the states its measurement inputs reach (a reference model or filter that
         only the reference drives is left out); below ``spectral_radius`` when the law's
         reference path has slower (or unstable) modes of its own
-    gain_margin_dB, gain_margin_frequency_rad_s, phase_margin_deg, crossover_frequency_rad_s,
-    delay_margin_s, delay_margin_samples : of L = -K_y G broken at the plant input, the most
-        critical crossing (:class:`tlw.design.metrics.Margins`)
+    gain_margin_dB, gain_margin_frequency_rad_s : of L = -K_y G broken at the plant input, the
+        most critical phase crossing (:class:`tlw.design.metrics.Margins`)
+    phase_margin_deg, crossover_frequency_rad_s : the same, the most critical gain crossing
+    delay_margin_s, delay_margin_samples : the same, the smallest delay margin
     disk : the balanced disk margin (:class:`DiskMargin`)
     peak_sensitivity, peak_sensitivity_frequency_rad_s : max |S| and where [rad/s]
     peak_complementary, peak_complementary_frequency_rad_s : max |T| and where [rad/s]

@@ -258,7 +258,8 @@ class ARX:
         return f"ARX(na={self.na!r}, nb={self.nb!r}, nk={self.nk!r}, ridge={self.ridge!r})"
 
     def fit(self, experiments: Experiment | Sequence[Experiment]) -> "ARX":
-        """Estimate from ``experiments``, one experiment or several fitted together. Returns self."""
+        """Estimate from ``experiments``, one experiment or several fitted together. Returns
+        self."""
         return self._fit(experiments)
 
     def _fit(self, experiments, start: int | None = None) -> "ARX":

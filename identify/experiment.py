@@ -53,7 +53,7 @@ def _readonly_2d(name: str, a: Any, n: int | None = None) -> np.ndarray:
 
 
 def file_sha256(path: str | Path) -> str:
-    """SHA-256 of a file's bytes (model files record the data they came from)."""
+    """SHA-256 of the bytes of the file ``path`` (model files record the data they came from)."""
     digest = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -67,6 +67,21 @@ class Experiment:
 
     Arrays are read-only. Build with :meth:`from_stand`, :meth:`from_frame` or
     :meth:`from_arrays`.
+
+    Attributes
+    ----------
+    u, y : ndarray
+        Inputs (n, n_u) and outputs (n, n_y), in the units their names carry.
+    dt_s, t0_s : float
+        Sample time and time of the first sample [s].
+    input_names, output_names : tuple of str
+        Names of the columns of ``u`` and ``y``.
+    name : str
+        Name of the record (its file name), for messages and plots.
+    source_sha256 : str or None
+        SHA-256 of the file the data came from, if any.
+    metadata : mapping
+        Metadata of the record (read-only), e.g. the offsets removed by detrending.
     """
 
     u: np.ndarray
@@ -102,13 +117,17 @@ class Experiment:
     def from_arrays(cls, u, y, dt_s: float, *, input_names: Sequence[str] = ("u",),
                     output_names: Sequence[str] = ("y",), t0_s: float = 0.0, name: str = "",
                     metadata: Mapping[str, Any] | None = None) -> "Experiment":
+        """From arrays ``u`` (n, n_u) or (n,) and ``y`` (n, n_y) or (n,) sampled every ``dt_s``
+        [s] from ``t0_s`` [s], with ``input_names``, ``output_names``, a ``name`` and
+        ``metadata``."""
         return cls(u, y, dt_s, tuple(input_names), tuple(output_names), t0_s, name, None,
                    metadata or {})
 
     @classmethod
     def from_stand(cls, data: StandData, *, inputs: Sequence[str] = ("command_V",),
                    outputs: Sequence[str] = ("stroke_m",), name: str | None = None) -> "Experiment":
-        """The chosen columns of a stand record (default: valve command -> stroke)."""
+        """The columns ``inputs`` -> ``outputs`` of the stand record ``data`` (default: valve
+        command -> stroke), named ``name`` (default the record's file name)."""
         frame = data.frame
         missing = [c for c in (*inputs, *outputs) if c not in frame.columns]
         if missing:
@@ -125,7 +144,9 @@ class Experiment:
     def from_frame(cls, frame: pd.DataFrame, *, inputs: Sequence[str], outputs: Sequence[str],
                    time_column: str = "time_s", name: str = "",
                    metadata: Mapping[str, Any] | None = None) -> "Experiment":
-        """From a DataFrame with a uniformly sampled time column (validated like stand data)."""
+        """From the columns ``inputs`` -> ``outputs`` of ``frame``, a DataFrame with a uniformly
+        sampled time column ``time_column`` [s] (validated like stand data), named ``name``,
+        with ``metadata``."""
         data = StandData.from_frame(frame, dict(metadata or {})) if time_column == "time_s" else None
         if data is not None:
             return cls.from_stand(data, inputs=inputs, outputs=outputs, name=name)
@@ -151,7 +172,8 @@ class Experiment:
         return self.t0_s + self.dt_s * np.arange(self.n_samples)
 
     def window(self, start: int, stop: int | None = None, *, name: str | None = None) -> "Experiment":
-        """Samples ``start:stop`` as a new experiment (its t0 moves with it)."""
+        """Samples ``start:stop`` as a new experiment (its t0 moves with it), named ``name``
+        (default this one's)."""
         stop = self.n_samples if stop is None else stop
         return Experiment(self.u[start:stop], self.y[start:stop], self.dt_s, self.input_names,
                           self.output_names, self.t0_s + start * self.dt_s,
@@ -185,8 +207,9 @@ class Experiment:
 
 def read_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str] = ("command_V",),
                      outputs: Sequence[str] = ("stroke_m",), mapping=None) -> list[Experiment]:
-    """Stand CSVs in the tlw format, or foreign files (CSV, .mat) through a
-    :class:`~tlw.plant.units.ColumnMapping`, as experiments of the named signals.
+    """Stand CSVs ``paths`` in the tlw format, or foreign files (CSV, .mat) through
+    ``mapping``, a :class:`~tlw.plant.units.ColumnMapping`, as experiments of the signals
+    ``inputs`` -> ``outputs``.
 
     >>> exps = read_experiments(["data/prbs_payload0kg.csv"])      # doctest: +SKIP
     """
@@ -197,7 +220,7 @@ def read_experiments(paths: Sequence[str | Path], *, inputs: Sequence[str] = ("c
 
 
 def check_same_signals(exps: Sequence[Experiment]) -> None:
-    """Experiments fitted together must have the same signals and sample time."""
+    """Experiments ``exps`` fitted together must have the same signals and sample time."""
     first = exps[0]
     for e in exps[1:]:
         if (e.input_names, e.output_names) != (first.input_names, first.output_names):
@@ -209,7 +232,8 @@ def check_same_signals(exps: Sequence[Experiment]) -> None:
 
 
 def integer_setting(name: str, value, lo: int) -> int:
-    """An integer setting >= ``lo`` (bools refused), or IdentificationError naming it."""
+    """The setting ``value`` as an integer >= ``lo`` (bools refused), or IdentificationError
+    naming it ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
         raise IdentificationError(f"{name}: expected an integer >= {lo}, got {value!r}")
     return int(value)

@@ -66,12 +66,15 @@ class FrequencyResponse:
 
     Attributes
     ----------
+    frequencies_Hz : (n_f,) frequencies of the estimate [Hz]
     H : complex, (n_f, n_y, n_u), or (n_f,) for one input and one output [output / input unit]
     coherence : (n_f, n_y) multiple coherence of each output, or (n_f,); NaN with one average
     variance : like ``H``, real: variance of the complex estimate, ``E|H^ - H|^2``
     n_averages : periods or Welch segments averaged
     dt_s : sample time of the data [s]
-    method : "h1" or "h2"; periodic : whether averaged over periods (else Welch)
+    input_names, output_names : names of the inputs and outputs
+    method : "h1" or "h2"
+    periodic : whether averaged over periods (else Welch)
     """
 
     frequencies_Hz: np.ndarray

@@ -244,7 +244,7 @@ class FRFFit:
         return d * df, w / w.sum()
 
     def fit(self, data: FrequencyResponse | Experiment) -> "FRFFit":
-        """Fit to an FRF (an Experiment is first passed through :func:`estimate_frf`)."""
+        """Fit to ``data``, an FRF (an Experiment is first passed through :func:`estimate_frf`)."""
         frf = data if isinstance(data, FrequencyResponse) else estimate_frf(data)
         self._check(frf)
         var, pool, nu_w, to_variance = self._variance(frf)
@@ -412,7 +412,8 @@ def plot_bode(frf: FrequencyResponse, models: Sequence[Any] = (), *, output: int
     frequency responses of ``models`` (LinearModel or python-control systems).
 
     Returns a ``matplotlib.figure.Figure`` (no pyplot state): magnitude [dB], phase [deg]
-    and coherence [-] against frequency [Hz].
+    and coherence [-] against frequency [Hz]. ``output`` and ``input`` index the channel of
+    ``frf``; ``labels`` name the models in the legend.
     """
     ch = frf.channel(output, input)
     f, h, std = ch.frequencies_Hz, ch.H, ch.std

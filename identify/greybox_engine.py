@@ -48,7 +48,11 @@ _SG_WINDOW = 21
 
 
 class Records:
-    """The records as arrays: commands padded to a common length, outputs, initial values."""
+    """The records as arrays: commands padded to a common length, outputs, initial values.
+
+    ``records`` are StandData or Experiment objects, ``outputs`` the fitted channels (keys of
+    :data:`OUTPUTS`), ``params0`` the initial parameter set (its stroke range checks the
+    records' initial strokes)."""
 
     def __init__(self, records, outputs: tuple[str, ...], params0: PlantParams):
         if not isinstance(records, (list, tuple)) or not records:
@@ -120,6 +124,12 @@ class ResidualEngine:
     The unknowns x are theta = log(v / v0) of the p free parameters followed by the nuisance
     unknowns of the records' initial states (:data:`NUISANCE`): x_j moves state ``i`` of
     record ``k`` by ``scale * x_j`` from its value read off the record.
+
+    ``data`` are the :class:`Records`, ``free`` the :class:`FreeParameter` list and
+    ``params0`` the initial parameter set; ``weights`` (n_outputs,) [1/unit] weight the
+    residuals of the outputs whose state indices are ``state_idx``; ``rtol`` is the
+    simulator's relative tolerance, ``initial`` "steady" or "record" (how the initial states
+    are formed) and ``fd_step`` the forward-difference step in theta of the Jacobian.
     """
 
     def __init__(self, data: Records, free, params0: PlantParams, weights: np.ndarray,
@@ -164,14 +174,16 @@ class ResidualEngine:
         return self.v0 * np.exp(x[:self.p])
 
     def starts(self, x: np.ndarray) -> np.ndarray:
-        """(n_rec, 4) stroke, rate, p1, p2 read off the records, moved by the nuisance unknowns."""
+        """(n_rec, 4) stroke, rate, p1, p2 read off the records, moved by the nuisance unknowns
+        in ``x``."""
         out = self.first.copy()
         for j, (k, i, scale, *_) in enumerate(self.nuisance):
             out[k, i] += scale * x[self.p + j]
         return out
 
     def initial_state(self, x: np.ndarray, k: int) -> np.ndarray | None:
-        """The initial state (N_STATES,) of record k; None if there is no steady state."""
+        """The initial state (N_STATES,) of record k at the unknowns ``x``; None if there is no
+        steady state."""
         s = self.starts(x)[k]
         if self.initial == "record":
             return np.r_[s, np.zeros(N_STATES - 4)]
@@ -203,15 +215,17 @@ class ResidualEngine:
         return out
 
     def fun(self, x: np.ndarray) -> np.ndarray:
+        """The weighted residuals of all records at the unknowns ``x`` (cached for :meth:`jac`)."""
         parts = self._simulate([(x, k) for k in range(len(self.sizes))])
         r = np.concatenate([np.full(n, FAILED) if q is None else q for q, n in zip(parts, self.sizes)])
         self._cache = (x.tobytes(), r)
         return r
 
     def jac(self, x: np.ndarray) -> np.ndarray:
-        """Forward differences, all variants in one batch: each free parameter over all
-        records, each nuisance unknown over its own record. The base residual comes from the
-        cache (least_squares evaluates fun at a point before its Jacobian)."""
+        """Jacobian of :meth:`fun` at ``x`` by forward differences, all variants in one batch:
+        each free parameter over all records, each nuisance unknown over its own record. The
+        base residual comes from the cache (least_squares evaluates fun at a point before its
+        Jacobian)."""
         if self._cache is None or self._cache[0] != x.tobytes():
             self.fun(x)
         base = self._cache[1]

@@ -75,7 +75,19 @@ _STROKE_ONLY = {"bulk_modulus"}
 
 @dataclass(frozen=True)
 class FreeParameter:
-    """One free parameter: its value v [SI] sets field j of the plant to ``coefs[j] * v``."""
+    """One free parameter: its value v [SI] sets field j of the plant to ``coefs[j] * v``.
+
+    Attributes
+    ----------
+    name, unit : str
+        Short name (a key of :data:`FREE_PARAMETERS`) and SI unit of v.
+    fields : tuple of (section, key, slot)
+        The plant fields v drives, with their slots in the packed parameter vector.
+    coefs : tuple of float
+        Field j is ``coefs[j] * v``.
+    initial : float
+        Initial value v0 [SI], from the initial parameter set.
+    """
 
     name: str
     unit: str

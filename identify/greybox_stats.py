@@ -40,7 +40,19 @@ _DOMINANT = 0.3
 
 @dataclass(frozen=True)
 class Uncertainty:
-    """Std errors (p,) [SI], correlation (p, p), 95 % intervals (p, 2) [SI], warnings."""
+    """Std errors (p,) [SI], correlation (p, p), 95 % intervals (p, 2) [SI], warnings.
+
+    Attributes
+    ----------
+    std_errors : (p,) standard errors of the values [SI]
+    correlation : (p, p) correlation of the estimates [-]
+    intervals : (p, 2) confidence intervals [SI]
+    covariance : (p, p) covariance of the values [SI^2]
+    residual_variance : s^2 of the weighted residuals [-]
+    singular_values : singular values of the Jacobian of the weighted residuals by the
+        unknowns, largest first
+    warnings : identifiability warnings naming the parameters
+    """
 
     std_errors: np.ndarray
     correlation: np.ndarray

@@ -86,6 +86,21 @@ class AxisDynamics:
 
     ``residual_rms_N`` and ``relative_error_pct`` (``100 ||F - F_model|| / ||F||``, the
     reference's figure of merit) are on the decimated regression of ``n_samples`` rows.
+
+    Attributes
+    ----------
+    mass_kg : float
+        Moving mass M [kg].
+    viscous_friction_N_s_per_m : float
+        Viscous friction F_v [N s/m].
+    coulomb_friction_N, force_offset_N : float
+        Coulomb friction F_c and force offset F_0 [N].
+    std_errors : dict
+        Standard error of each estimate by field name [SI].
+    residual_rms_N, relative_error_pct, n_samples
+        RMS residual [N], relative error [%] and rows of the regression.
+    settings : IdimSettings
+        The settings of the fit (filter and decimation).
     """
 
     mass_kg: float
@@ -112,7 +127,8 @@ class AxisDynamics:
         """``100 ||F - F_model|| / ||F||`` [%] on another record (the reference's cross-test).
 
         The record goes through the same derivatives and decimation as the fit's
-        (``self.settings``); ``position_m`` [m] and ``force_N`` [N] are (n,) arrays.
+        (``self.settings``); ``position_m`` [m] and ``force_N`` [N] are (n,) arrays sampled
+        every ``dt_s`` [s].
         """
         x, y = _regression(position_m, force_N, dt_s, self.settings)
         return float(100 * np.linalg.norm(y - x @ self.parameters) / np.linalg.norm(y))
@@ -120,7 +136,8 @@ class AxisDynamics:
 
 def filtered_derivatives(position_m, dt_s: float, cutoff_Hz: float = 100.0,
                          filter_order: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position [m], velocity [m/s], acceleration [m/s^2]), each (n,), of a sampled position.
+    """(position [m], velocity [m/s], acceleration [m/s^2]), each (n,), of ``position_m`` (n,) [m]
+    sampled every ``dt_s`` [s], low-passed at ``cutoff_Hz`` [Hz].
 
     Zero-phase Butterworth low-pass (``filtfilt`` with odd padding of ``3 * filter_order``
     samples, MATLAB's default) then central differences, one-sided at the two ends (the

@@ -185,6 +185,8 @@ class PlantStateEstimator:
     alpha, beta, kappa : float
         Sigma-point spread of the UKF (Merwe scaled points).
 
+    Notes
+    -----
     ``__init__`` only stores the settings; :meth:`initialise` validates them and builds the
     filter. Attributes set there end in ``_``: ``state_names_``, ``filter_``, and the current
     estimate ``x_`` (n_x,), ``P_`` (n_x, n_x) in SI units.
@@ -402,7 +404,7 @@ class PlantStateEstimator:
         return self.x_
 
     def update(self, measurement) -> np.ndarray:
-        """Correct with the measured channels (n_z,) [m, Pa]; returns x(k|k)."""
+        """Correct with ``measurement``, the measured channels (n_z,) [m, Pa]; returns x(k|k)."""
         self._check_ready()
         z = np.array(measurement, dtype=float).reshape(-1)
         if z.shape != (len(self._measured),) or not np.all(np.isfinite(z)):
@@ -421,8 +423,8 @@ class PlantStateEstimator:
         return self.x_
 
     def step(self, u_V: float, measurement) -> np.ndarray:
-        """Predict with the command held since the previous sample, then correct with this
-        sample's measurement. Returns the state estimate x(k|k) (n_x,) [SI]."""
+        """Predict with the command ``u_V`` [V] held since the previous sample, then correct with
+        this sample's ``measurement``. Returns the state estimate x(k|k) (n_x,) [SI]."""
         self.predict(u_V)
         return self.update(measurement)
 
@@ -463,10 +465,11 @@ class PlantStateEstimator:
         return np.arange(u.size) * self._dt, u, z
 
     def run(self, data, measurements=None, *, x0=None, P0=None) -> EstimationResult:
-        """Filter a whole record: a :class:`~tlw.plant.standdata.StandData`, an
+        """Filter a whole record ``data``: a :class:`~tlw.plant.standdata.StandData`, an
         :class:`~tlw.identify.experiment.Experiment` (input ``command_V``), or a command
         array (n,) [V] with ``measurements`` (n, n_z). ``x0`` defaults to
-        :meth:`initial_state` at the first measured stroke (or the nominal mid-stroke)."""
+        :meth:`initial_state` at the first measured stroke (or the nominal mid-stroke), ``P0``
+        (n_x, n_x) [SI] to the filter's initial covariance."""
         self._validate()
         t, u, z = self._arrays(data, measurements)
         if x0 is None:

@@ -84,7 +84,7 @@ def check_mat_path(path: str | os.PathLike[str], *, force: bool = False) -> Path
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
-    """SHA-256 (hex) of a file's bytes."""
+    """SHA-256 (hex) of the bytes of the file ``path``."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
@@ -122,8 +122,10 @@ def _state_names(sys: control.StateSpace) -> list[str]:
 
 def system_variables(sys, *, input_names: Sequence[str], output_names: Sequence[str],
                      input_delay_s: float = 0.0) -> dict:
-    """A, B, C, D, Ts, InputDelay, InputName, OutputName, StateName of a python-control system
-    (and num, den when it is SISO): the variables MATLAB's ``ss``/``tf`` take."""
+    """A, B, C, D, Ts, InputDelay, InputName, OutputName, StateName of ``sys``, a python-control
+    system (and num, den when it is SISO): the variables MATLAB's ``ss``/``tf`` take.
+    ``input_names`` and ``output_names`` name its signals; ``input_delay_s`` [s] is the input
+    delay of a continuous system."""
     ss = control.ss(sys)
     continuous = ss.dt is None or ss.dt == 0
     if len(input_names) != ss.ninputs or len(output_names) != ss.noutputs:
@@ -148,7 +150,9 @@ def system_variables(sys, *, input_names: Sequence[str], output_names: Sequence[
 
 def header(kind: str, *, source_model_sha256: str | None = None,
            data_sha256: Sequence[str | None] = (), **fields: Any) -> dict:
-    """The ``tlw`` struct: what wrote the file, when, from what."""
+    """The ``tlw`` struct: what wrote the file, when, from what: the file's ``kind``, the
+    SHA-256 of the model file (``source_model_sha256``) and of the data files
+    (``data_sha256``) it came from, and further ``fields``."""
     return {"format": MAT_FORMAT, "version": float(MAT_VERSION), "created_by": f"tlw {_version()}",
             "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
             "kind": kind, "source_model_sha256": source_model_sha256 or "",
@@ -176,7 +180,8 @@ def model_mat_variables(model: LinearModel, *, file_name: str = "model.mat",
                         source_model_sha256: str | None = None,
                         experiments: Sequence[Experiment] | None = None) -> dict:
     """The MATLAB variables of a linear model (module docstring); ``file_name`` goes into
-    ``howto``. A grey-box model has no linear system to export: MatFileError."""
+    ``howto``, ``source_model_sha256`` into the header, and the ``experiments`` it was fitted
+    on are recorded. A grey-box model has no linear system to export: MatFileError."""
     if not isinstance(model, LinearModel):
         raise MatFileError(f"model: expected a linear model (arx, oe, tf, ss, frf) for the MATLAB "
                            f"export, got {getattr(model, 'kind', type(model).__name__)!r}; a grey-box "
@@ -208,7 +213,7 @@ def mat_bytes(variables: Mapping[str, Any]) -> bytes:
 
 def write_mat(path: str | os.PathLike[str], variables: Mapping[str, Any], *,
               force: bool = False) -> Path:
-    """Write ``variables`` as a .mat file atomically (refuses another extension, and an
+    """Write ``variables`` as the .mat file ``path`` atomically (refuses another extension, and an
     existing file without ``force``)."""
     target = check_mat_path(path, force=force)
     return atomic_write(target, mat_bytes(variables), force=force)
@@ -217,8 +222,10 @@ def write_mat(path: str | os.PathLike[str], variables: Mapping[str, Any], *,
 def write_model_mat(model: LinearModel, path: str | os.PathLike[str], force: bool = False, *,
                     model_file: str | os.PathLike[str] | None = None,
                     experiments: Sequence[Experiment] | None = None) -> Path:
-    """Write a linear model as a .mat file (module docstring). ``model_file``: the JSON model
-    file it was read from (its SHA-256 goes into ``tlw.source_model_sha256``)."""
+    """Write a linear model as the .mat file ``path`` (module docstring), replacing an
+    existing file only with ``force``. ``model_file``: the JSON model file it was read from
+    (its SHA-256 goes into ``tlw.source_model_sha256``); ``experiments``: the data it was
+    fitted on."""
     target = check_mat_path(path, force=force)
     sha = None if model_file is None else file_sha256(model_file)
     variables = model_mat_variables(model, file_name=target.name, source_model_sha256=sha,
@@ -229,7 +236,8 @@ def write_model_mat(model: LinearModel, path: str | os.PathLike[str], force: boo
 def write_identification_mat(report, out: str | os.PathLike[str], *, force: bool = False) -> list[str]:
     """``tlw identify --out NAME.mat``: the model as a .mat file and, beside it, the comparison
     and residual plots that :func:`tlw.identify.workflow.write_identification` writes for a
-    JSON model file. Returns the written paths."""
+    JSON model file, from the :class:`~tlw.identify.workflow.IdentificationReport` ``report``;
+    existing files are replaced only with ``force``. Returns the written paths."""
     from tlw.plant.atomic import atomic_write_group
     from tlw.plant.plots import figure_png
 

@@ -22,7 +22,6 @@ covariance, and the validation figures. Two kinds of content:
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -33,6 +32,7 @@ from typing import Any, Mapping, Sequence
 import control
 import numpy as np
 
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write
 from tlw.plant.limits import first_non_finite, read_json
 from tlw.plant.params import PlantParams, params_from_dict, params_to_dict
@@ -56,7 +56,19 @@ class ModelFileError(IdentificationError):
 
 @dataclass(frozen=True, eq=False)
 class GreyBoxModel:
-    """A grey-box estimate: the plant's parameter set with the estimated entries."""
+    """A grey-box estimate: the plant's parameter set with the estimated entries.
+
+    Attributes
+    ----------
+    params : PlantParams
+        The parameter set with the estimates in place.
+    estimates, std_errors : mapping of str to float
+        Estimate and standard error of each free parameter by short name [SI].
+    correlation : (p, p) ndarray
+        Correlation of the estimates, in the order of ``estimates``.
+    settings : mapping
+        Settings of the fit (free parameters, warnings, convergence, ...).
+    """
 
     params: PlantParams
     estimates: Mapping[str, float]
@@ -167,7 +179,8 @@ def _plain(value):
 
 def model_to_dict(model, *, experiments: Sequence[Experiment] | None = None,
                   figures: Mapping[str, Any] | None = None) -> dict:
-    """The JSON-able content of a model file."""
+    """The JSON-able content of the model file of ``model``, with the data records of
+    ``experiments`` and the validation ``figures``."""
     head = {"format": FORMAT, "version": VERSION, "kind": model.kind,
             "created_by": f"tlw {_version()}",
             "created_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
@@ -190,7 +203,8 @@ def model_to_dict(model, *, experiments: Sequence[Experiment] | None = None,
 
 
 def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
-    """A LinearModel or GreyBoxModel from the content of a model file (validated)."""
+    """A LinearModel or GreyBoxModel from ``d``, the content of a model file (validated;
+    ``source`` names it in messages)."""
     if not isinstance(d, Mapping) or d.get("format") != FORMAT:
         raise ModelFileError(f"{source}: not a tlw model file (format {d.get('format') if isinstance(d, Mapping) else None!r})")
     if d.get("version") != VERSION:
@@ -245,13 +259,14 @@ def _finite_json(obj):
 
 def save_model(path: str | Path, model, *, experiments: Sequence[Experiment] | None = None,
                figures: Mapping[str, Any] | None = None, force: bool = False) -> Path:
-    """Write a model file atomically (no overwrite without ``force``)."""
+    """Write ``model`` as the model file ``path`` atomically (no overwrite without ``force``),
+    with the data records of ``experiments`` and the ``figures`` of its validation."""
     content = _finite_json(model_to_dict(model, experiments=experiments, figures=figures))
-    return atomic_write(path, json.dumps(content, indent=1, allow_nan=False) + "\n", force=force)
+    return atomic_write(path, dumps(content, indent=1) + "\n", force=force)
 
 
 def load_model(path: str | Path):
-    """Read a model file; raises :class:`ModelFileError` for anything but a valid one."""
+    """Read the model file ``path``; raises :class:`ModelFileError` for anything but a valid one."""
     p = Path(path)
     if not p.exists() and not p.is_symlink():
         raise ModelFileError(f"{p}: model file not found")

@@ -44,7 +44,8 @@ def _ro(a) -> np.ndarray | None:
 
 
 def zoh_with_delay(sys: control.StateSpace, dt_s: float, delay_s: float) -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of a continuous SISO system with an input delay, sampled through a ZOH:
+    """(A, B, C, D) of ``sys``, a continuous SISO system with the input delay ``delay_s`` [s],
+    sampled at ``dt_s`` [s] through a ZOH:
     exact for any delay, fractional parts included (Astrom & Wittenmark, Computer-Controlled
     Systems, 3rd ed., 1997, sec. 2.3): with delay = (d + e) T, 0 <= e < 1,
 
@@ -91,9 +92,9 @@ def zoh_with_delay(sys: control.StateSpace, dt_s: float, delay_s: float) -> tupl
 
 
 def inverse_zoh(a_d, b_d, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """(A_c, B_c) whose ZOH sampling at ``ts`` is (A_d, B_d): logm of the augmented matrix
-    [[A_d, B_d], [0, I]] is T [[A_c, B_c], [0, 0]] (no inversion of A_d - I, so an integrator
-    near z = 1 is fine; a real eigenvalue <= 0 has no continuous equivalent)."""
+    """(A_c, B_c) whose ZOH sampling at ``ts`` [s] is (``a_d``, ``b_d``): logm of the augmented
+    matrix [[A_d, B_d], [0, I]] is T [[A_c, B_c], [0, 0]] (no inversion of A_d - I, so an
+    integrator near z = 1 is fine; a real eigenvalue <= 0 has no continuous equivalent)."""
     from scipy.linalg import logm
     ad, bd = np.asarray(a_d, float), np.asarray(b_d, float)
     n, m = bd.shape
@@ -107,8 +108,8 @@ def inverse_zoh(a_d, b_d, ts: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def innovations_from_ss(sys: control.StateSpace, dt_s: float, delay_s: float = 0.0) -> tuple[np.ndarray, ...]:
-    """(A, B, C, D) of a system at the sample time ``dt_s`` (ZOH if it is continuous, with its
-    input delay ``delay_s`` [s])."""
+    """(A, B, C, D) of the system ``sys`` at the sample time ``dt_s`` (ZOH if it is continuous,
+    with its input delay ``delay_s`` [s])."""
     if sys.dt is None or sys.dt == 0:
         if delay_s > 0:
             return zoh_with_delay(sys, dt_s, delay_s)
@@ -202,7 +203,8 @@ class LinearModel:
         return xs
 
     def initial_state(self, exp: Experiment, horizon: int | None = None) -> np.ndarray:
-        """Least-squares initial state of the free run (or of the predictor) over the data."""
+        """Least-squares initial state of the free run (``horizon=None``) or of the predictor
+        over the data of ``exp``."""
         a, b, c, d, k = self.state_space()
         nx = a.shape[0]
         if nx == 0:
@@ -222,7 +224,8 @@ class LinearModel:
         return np.linalg.lstsq(obs, resid, rcond=None)[0]
 
     def simulate(self, exp: Experiment, x0: np.ndarray | None = None) -> np.ndarray:
-        """Free-run output (n, n_y) from the inputs of ``exp``."""
+        """Free-run output (n, n_y) from the inputs of ``exp``, from the state ``x0`` (default:
+        :meth:`initial_state`)."""
         self._check(exp)
         a, b, c, d, k = self.state_space()
         x0 = self.initial_state(exp) if x0 is None else np.asarray(x0, float)
@@ -231,7 +234,8 @@ class LinearModel:
 
     def predict(self, exp: Experiment, horizon: int, x0: np.ndarray | None = None) -> np.ndarray:
         """``horizon``-step-ahead prediction (n, n_y): y(t) predicted from the data up to
-        t - horizon. Samples before the horizon are filled by the predictor's own start."""
+        t - horizon, on the data of ``exp``, the predictor starting from ``x0`` (default:
+        fitted). Samples before the horizon are filled by the predictor's own start."""
         self._check(exp)
         if int(horizon) != horizon or horizon < 1:
             raise IdentificationError(f"horizon: expected an integer >= 1, got {horizon}")

@@ -100,7 +100,8 @@ def _filtfilt(sos: np.ndarray, x: np.ndarray, func: str) -> np.ndarray:
 # ---------------------------------------------------------------- offsets and filters
 
 def detrend(exp: Experiment, kind: str = "constant", signals: Any = "both") -> Experiment:
-    """Remove the mean ("constant") or the least-squares line ("linear") of chosen signals.
+    """Remove the mean (``kind="constant"``) or the least-squares line (``"linear"``) of chosen
+    signals of ``exp``.
 
     ``signals`` is "both", "inputs", "outputs" or a list of names. Returns the deviations;
     ``metadata["offsets"][name]`` grows by the removed mean [signal unit] (for "linear" the
@@ -129,7 +130,7 @@ def detrend(exp: Experiment, kind: str = "constant", signals: Any = "both") -> E
 
 
 def lowpass(exp: Experiment, cutoff_Hz: float, order: int = 4, signals: Any = "both") -> Experiment:
-    """Zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``) of chosen signals.
+    """Zero-phase Butterworth low-pass (``scipy.signal.sosfiltfilt``) of chosen signals of ``exp``.
 
     The forward-backward cascade has magnitude ``|H|^2``: -6 dB at ``cutoff_Hz`` and roll-off
     of order ``2 * order``, no phase lag, so no delay is added to the data.
@@ -156,7 +157,8 @@ def lowpass(exp: Experiment, cutoff_Hz: float, order: int = 4, signals: Any = "b
 
 
 def decimate(exp: Experiment, factor: int, order: int = 8) -> Experiment:
-    """Anti-alias filter every signal, then keep every ``factor``-th sample (from the first).
+    """Anti-alias filter every signal of ``exp``, then keep every ``factor``-th sample (from the
+    first).
 
     The filter is a zero-phase Butterworth (``sosfiltfilt``) of ``order`` per pass with its
     -3 dB point at 0.8 of the new Nyquist frequency; DC gain is exactly 1 and the passband is
@@ -185,7 +187,8 @@ def decimate(exp: Experiment, factor: int, order: int = 8) -> Experiment:
 
 
 def trim(exp: Experiment, start_s: float = 0.0, stop_s: float | None = None) -> Experiment:
-    """Keep the samples with ``start_s <= t - t0_s < stop_s`` (e.g. drop a start transient).
+    """Keep the samples of ``exp`` with ``start_s <= t - t0_s < stop_s`` (e.g. drop a start
+    transient).
 
     Times are measured from the experiment's first sample [s]; ``stop_s=None`` keeps the end.
     """
@@ -210,7 +213,8 @@ def trim(exp: Experiment, start_s: float = 0.0, stop_s: float | None = None) -> 
 # ---------------------------------------------------------------- derivatives
 
 def savgol_window(window_s: float, dt_s: float, polyorder: int = 3) -> int:
-    """Odd window length ``2 m + 1`` [samples] with ``m = round(window_s / (2 dt_s))``."""
+    """Odd window length ``2 m + 1`` [samples] with ``m = round(window_s / (2 dt_s))``, longer
+    than ``polyorder``."""
     window_s = _positive("derivative", "window_s", window_s)
     m = int(round(window_s / (2.0 * dt_s)))
     if 2 * m + 1 <= polyorder:
@@ -221,7 +225,8 @@ def savgol_window(window_s: float, dt_s: float, polyorder: int = 3) -> int:
 
 
 def savgol_noise_gain(window_s: float, dt_s: float, order: int = 1, polyorder: int = 3) -> float:
-    """White-noise gain [1/s**order] of the Savitzky-Golay derivative at the window centre.
+    """White-noise gain [1/s**order] of the Savitzky-Golay derivative at the window centre
+    (window ``window_s`` [s], see :func:`savgol_window`).
 
     ``std(derivative noise) = gain * std(position noise)`` with
     ``gain = order! * sqrt([(V^T V)^-1]_{order,order}) / dt_s**order``, ``V[k, j] = k**j``
@@ -238,7 +243,9 @@ def savgol_noise_gain(window_s: float, dt_s: float, order: int = 1, polyorder: i
 
 def savgol_relative_bias(frequency_Hz: float, window_s: float, dt_s: float, order: int = 1,
                          polyorder: int = 3) -> float:
-    """``|H(f) / (j 2 pi f)**order - 1|``: relative error of the derivative of a sine at ``f``."""
+    """``|H(f) / (j 2 pi f)**order - 1|``: relative error of the derivative of a sine at
+    ``f = frequency_Hz`` [Hz], for the Savitzky-Golay window ``window_s`` [s] and degree
+    ``polyorder`` at the sample time ``dt_s`` [s]."""
     _check_derivative_settings(order, polyorder)
     L = savgol_window(window_s, dt_s, polyorder)
     c = _sig.savgol_coeffs(L, polyorder, deriv=order, delta=dt_s, use="dot")
@@ -331,7 +338,8 @@ def _derived_names(output: str) -> tuple[str, str]:
 
 def with_derivatives(exp: Experiment, output: str = "stroke_m", window_s: float = DEFAULT_WINDOW_S,
                      polyorder: int = 3, accel_window_s: float | None = None) -> Experiment:
-    """Append the Savitzky-Golay rate and acceleration of one output as two new outputs.
+    """Append the Savitzky-Golay rate and acceleration of one output of ``exp`` as two new
+    outputs (local polynomials of degree ``polyorder``).
 
     ``stroke_m`` gives ``stroke_rate_m_per_s`` and ``stroke_accel_m_per_s2`` (``<base>_<unit>``
     gives ``<base>_rate_<unit>_per_s`` and ``<base>_accel_<unit>_per_s2``). See
@@ -403,7 +411,7 @@ def _ar_whitener(u: np.ndarray, p: int) -> np.ndarray:
 def estimate_input_delay(exp: Experiment, max_delay_s: float, *, input: str | None = None,
                          output: str | None = None, ar_order: int = 10, difference: bool = True,
                          alpha: float = 0.01) -> DelayEstimate:
-    """Input delay from the cross-correlation of the prewhitened input with the output.
+    """Input delay of ``exp`` from the cross-correlation of the prewhitened input with the output.
 
     An AR(``ar_order``) model ``A(q) u = e`` is fitted to the input by least squares and both
     the input and the output (its increments ``y(t) - y(t-1)`` if ``difference``: the plant

@@ -87,14 +87,16 @@ def _load(name: str, relative: str, inputs, outputs, root: Path | None) -> Exper
 
 
 def hydraulic_actuator(root: Path | None = None) -> tuple[Experiment, Experiment]:
-    """(estimation 1-512, validation 513-1024): valve opening -> oil pressure."""
+    """(estimation 1-512, validation 513-1024): valve opening -> oil pressure. ``root`` is
+    the folder of the data sets (default :func:`real_data_root`)."""
     exp = _load("hydraulic_actuator", "hydraulic_actuator/actuator.mat",
                 ("valve_opening_au",), ("oil_pressure_au",), root)
     return exp.split(512)
 
 
 def robot_arm(root: Path | None = None) -> tuple[Experiment, Experiment]:
-    """(estimation 1-512, validation 513-1024): reaction torque -> arm acceleration."""
+    """(estimation 1-512, validation 513-1024): reaction torque -> arm acceleration. ``root``
+    is the folder of the data sets (default :func:`real_data_root`)."""
     exp = _load("robot_arm", "daisy_robot_arm/robot_arm.dat",
                 ("reaction_torque_au",), ("arm_acceleration_au",), root)
     return exp.split(512)
@@ -103,7 +105,9 @@ def robot_arm(root: Path | None = None) -> tuple[Experiment, Experiment]:
 def emps(root: Path | None = None, *, inputs=("reference_position_m",),
          outputs=("position_m",)) -> tuple[Experiment, Experiment]:
     """(DATA_EMPS, DATA_EMPS_PULSES). Default signals: the closed loop from the reference to
-    the measured position; ``inputs=("command_V",)`` gives the drive command instead."""
+    the measured position; ``inputs=("command_V",)`` gives the drive command instead, and
+    ``outputs`` chooses the output columns. ``root`` is the folder of the data sets (default
+    :func:`real_data_root`)."""
     return (_load("emps", "emps/DATA_EMPS.mat", inputs, outputs, root),
             _load("emps", "emps/DATA_EMPS_PULSES.mat", inputs, outputs, root))
 
@@ -115,6 +119,17 @@ class EmpsLoop:
     ``nu = kp kv (q_r - q) - kv dq_f``, with ``dq_f`` the difference over one sample of
     ``q_f(k) = (q(k) + q(k-1)) / 2``; the drive command is ``vir = nu + pulse`` limited to
     +-``command_limit_V`` and the force ``gtau vir``.
+
+    Attributes
+    ----------
+    position_gain_per_s : float
+        Position gain kp [1/s].
+    velocity_gain_V_s_per_m : float
+        Velocity gain kv [V s/m].
+    drive_gain_N_per_V : float
+        Drive gain gtau [N/V].
+    command_limit_V : float
+        Limit of the drive command [V].
     """
 
     position_gain_per_s: float        # kp
@@ -129,7 +144,9 @@ class EmpsLoop:
                 raise IdentificationError(f"EmpsLoop: {name}: expected a positive number, got {value!r}")
 
     def command_V(self, reference_m, position_m, dt_s: float, pulse_V=0.0) -> np.ndarray:
-        """The drive command (n,) [V] the law gives for recorded reference and position (n,) [m]."""
+        """The drive command (n,) [V] the law gives for the recorded reference ``reference_m``
+        and position ``position_m`` (n,) [m] sampled every ``dt_s`` [s], with the pulses
+        ``pulse_V`` [V] (scalar or (n,)) added."""
         q = np.asarray(position_m, dtype=float).reshape(-1)
         q_f = 0.5 * (q + np.r_[q[0], q[:-1]])
         dq_f = np.r_[0.0, np.diff(q_f)] / dt_s
@@ -140,7 +157,8 @@ class EmpsLoop:
 
 @dataclass(frozen=True)
 class EmpsLoopRun:
-    """A simulated EMPS run: time-first arrays (n,) of position [m], velocity [m/s], command [V]."""
+    """A simulated EMPS run: time-first arrays (n,) of ``position_m`` [m], ``velocity_m_per_s``
+    [m/s] and ``command_V`` [V]."""
 
     position_m: np.ndarray
     velocity_m_per_s: np.ndarray
@@ -148,7 +166,8 @@ class EmpsLoopRun:
 
 
 def emps_loop(root: Path | None = None) -> EmpsLoop:
-    """The gains stored in DATA_EMPS.mat (``kp``, ``kv``, ``gtau``: scalars, read directly)."""
+    """The gains stored in DATA_EMPS.mat (``kp``, ``kv``, ``gtau``: scalars, read directly) in
+    the folder ``root`` (default :func:`real_data_root`)."""
     raw = scipy.io.loadmat((root or real_data_root()) / "emps" / "DATA_EMPS.mat")
     try:
         kp, kv, gtau = (float(np.asarray(raw[k]).squeeze()) for k in ("kp", "kv", "gtau"))
@@ -158,7 +177,8 @@ def emps_loop(root: Path | None = None) -> EmpsLoop:
 
 
 def emps_pulses_V(root: Path | None = None) -> np.ndarray:
-    """The pulses (n,) [V] added to the controller output in DATA_EMPS_PULSES.mat."""
+    """The pulses (n,) [V] added to the controller output in DATA_EMPS_PULSES.mat in the folder
+    ``root`` (default :func:`real_data_root`)."""
     return _load("emps_pulses", "emps/DATA_EMPS_PULSES.mat", ("pulse_V",), ("position_m",), root).u[:, 0].copy()
 
 

@@ -331,7 +331,8 @@ class RecursiveARX:
         ``sys`` is the observer-canonical discrete state space of ``B(q) q^-nk / A(q)`` at
         ``dt_s`` [s] of order ``n = max(1, na, nk + nb - 1)``, and ``K = -[a_1 .. a_n]'`` its
         innovations gain, so that the noise model is ``1/A(q)`` and ``predict(exp, 1)`` is the
-        ARX predictor. ``covariance`` is ``noise_variance * P``.
+        ARX predictor. ``covariance`` is ``noise_variance * P``. ``input_name`` and
+        ``output_name`` name the model's signals.
         """
         dt_s = float(dt_s)
         if not (math.isfinite(dt_s) and dt_s > 0):

@@ -304,7 +304,8 @@ class Subspace:
     # ------------------------------------------------------------------ fit
     @single_blas_thread()     # small SVDs and products: threads only spin (identify/threads.py)
     def fit(self, experiments: Experiment | Sequence[Experiment]) -> "Subspace":
-        """Fit on ``experiments``, one experiment or a list of them (same signals and sample time)."""
+        """Fit on ``experiments``, one experiment or a list of them (same signals and sample
+        time)."""
         exps = self._experiments(experiments)
         order, i = self._settings(exps)
         u_all = np.vstack([e.u for e in exps])

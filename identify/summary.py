@@ -37,12 +37,13 @@ SLIDING_DRIFT_DEGREE = 3
 
 
 def is_sliding(exp: Experiment) -> bool:
-    """True for a record about a constant speed (see :mod:`tlw.plant.small_signal`)."""
+    """True for ``exp``, a record about a constant speed (see :mod:`tlw.plant.small_signal`)."""
     return (exp.metadata.get("small_signal") or {}).get("kind") == "sliding"
 
 
 def remove_drift(exp: Experiment, degree: int = SLIDING_DRIFT_DEGREE) -> Experiment:
-    """The whole record about its operating point: the inputs' means and a polynomial in time
+    """The whole record ``exp`` about its operating point: the inputs' means and a polynomial
+    of degree ``degree`` in time
     of the outputs removed, recorded in ``metadata["drift_removed"]`` (input means, output
     coefficients in powers of the time from the record's centre, highest first). Take it out
     of the whole record before splitting it: a polynomial fitted to a short part also takes the
@@ -58,13 +59,13 @@ def remove_drift(exp: Experiment, degree: int = SLIDING_DRIFT_DEGREE) -> Experim
 
 
 def raw_inputs(exp: Experiment) -> np.ndarray:
-    """The inputs in their own units (the removed means added back)."""
+    """The inputs of ``exp`` in their own units (the removed means added back)."""
     removed = exp.metadata.get("drift_removed")
     return exp.u + np.asarray(removed["input_means"]) if removed else exp.u
 
 
 def continuous_poles(sys) -> np.ndarray:
-    """Poles in s (a discrete system's as s = ln(z) / T) [rad/s]."""
+    """Poles of ``sys`` in s (a discrete system's as s = ln(z) / T) [rad/s]."""
     poles = np.asarray(control.poles(sys), dtype=complex)
     if sys.dt not in (None, 0):
         poles = np.log(poles + 0j) / sys.dt
@@ -72,7 +73,8 @@ def continuous_poles(sys) -> np.ndarray:
 
 
 def model_summary(model) -> dict[str, Any]:
-    """Poles, resonance, damping, low-frequency gain, delay and feedthrough of a LinearModel."""
+    """Poles, resonance, damping, low-frequency gain, delay and feedthrough of ``model``, a
+    LinearModel."""
     sys = model.sys
     poles = continuous_poles(sys)
     # The dominant resonance: the least damped stable pair below the Nyquist frequency's half
@@ -109,7 +111,10 @@ def data_warnings(exps: Sequence[Experiment], *, dead_zone_V: float | None,
                   stroke_range_m: tuple[float, float] | None, summary: dict | None = None,
                   end_margin_m: float = 0.005) -> list[str]:
     """One-line warnings about records that cannot support a model for control (see the
-    module docstring). ``exps`` are the raw records (command and stroke in their units)."""
+    module docstring). ``exps`` are the raw records (command and stroke in their units);
+    ``dead_zone_V`` [V] is the valve's dead zone and ``stroke_range_m`` [m] the cylinder's
+    range, when known (None skips those checks); ``end_margin_m`` [m] is how near an end
+    stop counts as reaching it; ``summary`` is the model's :func:`model_summary`, if any."""
     warnings: list[str] = []
     for e in exps:
         name = e.name or "record"

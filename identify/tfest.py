@@ -388,7 +388,8 @@ class TransferFunctionEstimator:
 
     # ------------------------------------------------------------------ fit
     def fit(self, experiments) -> "TransferFunctionEstimator":
-        """Estimate from one experiment or a list of them (one input, one output each)."""
+        """Estimate from ``experiments``, one experiment or a list of them (one input, one
+        output each)."""
         n, m, r, delay, iters, tol = self._settings()
         exps = _as_siso(experiments, "TransferFunctionEstimator")
         dt = exps[0].dt_s

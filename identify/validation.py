@@ -291,7 +291,8 @@ def residual_analysis(model: LinearModel, exp: Experiment, max_lag: int = 25,
 # ---------------------------------------------------------------------------- plots
 def plot_compare(exp: Experiment, comparisons: Comparison | Sequence[Comparison], *,
                  figure: Figure | None = None) -> Figure:
-    """Measured outputs of ``exp`` against model outputs, one axes per output.
+    """Measured outputs of ``exp`` against the model outputs of ``comparisons``, one axes per
+    output, drawn into ``figure`` (default a new one).
 
     The legend gives each model's fit [%] and the mode it was computed in. An output that
     was detrended (named in ``exp.metadata["offsets"]``) is labelled as a deviation from the
@@ -323,7 +324,8 @@ def plot_compare(exp: Experiment, comparisons: Comparison | Sequence[Comparison]
 
 
 def plot_residuals(test: ResidualTest, *, figure: Figure | None = None) -> Figure:
-    """Residual autocorrelation and input-residual cross-correlations as bars with the band."""
+    """Residual autocorrelation and input-residual cross-correlations of ``test`` as bars with
+    the band, drawn into ``figure`` (default a new one)."""
     n_u = test.cross_correlation.shape[1]
     fig = Figure(figsize=(8, 2.4 * (1 + n_u) + 0.6), layout="constrained") if figure is None else figure
     axes = fig.subplots(1 + n_u, 1, squeeze=False)[:, 0]

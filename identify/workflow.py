@@ -11,6 +11,7 @@ independence.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -36,7 +37,8 @@ STRUCTURES = {
 
 
 def parse_order(structure: str, text: str | None) -> tuple[int, ...]:
-    """'4,4,1' -> (4, 4, 1) for the structure's order fields; None gives the default."""
+    """``text`` '4,4,1' -> (4, 4, 1) for the order fields of ``structure``; None gives the
+    default."""
     if structure not in STRUCTURES:
         raise IdentificationError(f"model: expected one of {list(STRUCTURES)}, got {structure!r}")
     names, default = STRUCTURES[structure]
@@ -55,7 +57,22 @@ def parse_order(structure: str, text: str | None) -> tuple[int, ...]:
 
 @dataclass(frozen=True, eq=False)
 class IdentificationReport:
-    """The fitted model, its validation figures and the experiments behind them."""
+    """The fitted model, its validation figures and the experiments behind them.
+
+    Attributes
+    ----------
+    model : LinearModel
+        The fitted model.
+    figures : mapping
+        Fit figures, model summary and data warnings (read-only).
+    estimation, validation : tuple of Experiment
+        The experiments fitted on and validated on.
+    comparisons : mapping
+        The comparisons (free run, k-step predictions) of each validation experiment, by its
+        name.
+    residual_tests : mapping
+        The residual test of each validation experiment, by its name.
+    """
 
     model: Any
     figures: Mapping[str, Any]
@@ -77,6 +94,11 @@ def _frozen(value):
     if isinstance(value, list | tuple):
         return tuple(_frozen(v) for v in value)
     return value
+
+
+def _fit_key(mode: str) -> str:
+    """The JSON key of a fit figure: ``fit_percent_simulation``, ``fit_percent_1_step_prediction``."""
+    return "fit_percent_" + re.sub(r"[^0-9A-Za-z]+", "_", mode).strip("_")
 
 
 def _center(exps: Sequence[Experiment], offsets_u: np.ndarray, offsets_y: np.ndarray) -> list[Experiment]:
@@ -134,7 +156,11 @@ def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[
     1 kHz is far above the hydraulic modes (4 Hz), and least squares at 1 kHz weights the
     high frequencies where the plant has no gain (measured on the bundled PRBS data: ARX(4,4,1)
     55 % fit at 1 kHz, 87 % at 100 Hz). ``delay_s``: a known input delay of the tf and frf
-    fits [s]; ``feedthrough``: whether a subspace model has a D term.
+    fits [s]; ``feedthrough``: whether a subspace model has a D term. ``validation``: the
+    experiments validated on; ``structure`` and ``order``: the model structure and its orders
+    (default :func:`parse_order`'s); ``integrator``: fit with an integrator in the model;
+    ``remove_means``: fit about the data's mean; ``horizons``: the k-step predictions
+    validated [samples].
 
     Records already about their own drift (:func:`~tlw.identify.summary.remove_drift`, which
     ``tlw identify`` applies to whole sliding records before splitting them) are fitted as
@@ -265,11 +291,11 @@ def _fit_and_validate(est, val, structure, order, integrator, decimate, horizons
     for e in val:
         entry = {"experiment": e.name, "samples": e.n_samples}
         sim = compare(model, e, mode="simulation")
-        entry[f"fit_percent_{sim.mode}"] = [float(v) for v in sim.fit_percent]
+        entry[_fit_key(sim.mode)] = [float(v) for v in sim.fit_percent]
         comparisons[e.name] = [sim]
         for k in horizons:
             c = compare(model, e, mode="prediction", horizon=k)
-            entry[f"fit_percent_{c.mode}"] = [float(v) for v in c.fit_percent]
+            entry[_fit_key(c.mode)] = [float(v) for v in c.fit_percent]
             comparisons[e.name].append(c)
         test = residual_analysis(model, e)
         residuals[e.name] = test

@@ -120,6 +120,7 @@ def deviation_label(column: str, unit: str | None = None, *, width: int | None =
     """The label of a column drawn as its deviation from the operating point.
 
     ``unit`` is the drawn unit (default the quantity's); the caller scales the values to it.
+    ``width`` wraps the label at that many characters (default: no wrapping).
     """
     q = quantity(column)
     return _wrapped(f"{q.deviation_name} deviation from the operating point [{unit or q.unit}]",

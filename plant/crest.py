@@ -33,7 +33,11 @@ def crest_factor(x: np.ndarray) -> float:
 
 
 def cosines(n: int, lines: np.ndarray, phases: np.ndarray) -> np.ndarray:
-    """``sum_k cos(2 pi lines_k m / n + phases_k)`` for m = 0..n-1, exactly band-limited."""
+    """``sum_k cos(2 pi lines_k m / n + phases_k)`` for m = 0..n-1, exactly band-limited.
+
+    ``n`` is the number of samples, ``lines`` the excited FFT bins (k,) and ``phases`` their
+    phases (k,) [rad].
+    """
     spectrum = np.zeros(n // 2 + 1, dtype=complex)
     spectrum[lines] = 0.5 * n * np.exp(1j * phases)
     return np.fft.irfft(spectrum, n)
@@ -43,7 +47,10 @@ def clip_phases(n: int, lines: np.ndarray, phases: np.ndarray, iterations: int =
                  level: float = 0.9) -> np.ndarray:
     """Iterative clipping (Van der Ouderaa, Schoukens & Renneboog, IEEE Trans. Instrum. Meas.
     37(1), 1988): clip the signal at ``level`` times its peak, keep the phases of the clipped
-    signal's spectrum at the excited lines and restore the amplitudes; return the best phases."""
+    signal's spectrum at the excited lines and restore the amplitudes; return the best phases.
+
+    ``n`` samples, excited FFT bins ``lines``, starting ``phases`` [rad], ``iterations`` of
+    clipping."""
     best, best_cf = phases, np.inf
     for _ in range(iterations):
         x = cosines(n, lines, phases)
@@ -59,7 +66,10 @@ def lp_phases(n: int, lines: np.ndarray, phases: np.ndarray,
                orders: tuple[int, ...] = (8, 32, 128, 512), max_iter: int = 60) -> np.ndarray:
     """Guillaume et al. (IEEE Trans. Instrum. Meas. 40(6), 1991): minimise the L_p norm of the
     signal for increasing p, approaching the L_inf norm (the peak), by quasi-Newton (L-BFGS)
-    with the analytic gradient computed by one FFT."""
+    with the analytic gradient computed by one FFT.
+
+    ``n`` samples, excited FFT bins ``lines``, starting ``phases`` [rad]; ``orders`` are the
+    increasing norms p, ``max_iter`` the L-BFGS iterations per order."""
     rms = math.sqrt(0.5 * lines.size)
 
     for p in orders:

@@ -46,7 +46,10 @@ DEFAULT_SETTINGS: dict[str, dict] = {
 def default_excitation(kind: str, duration_s: float, *, seed: int = 0,
                        sample_rate_Hz: float = 1000.0, command_max_V: float = 10.0,
                        **overrides) -> Excitation:
-    """The default excitation of one kind, with any setting overridden by keyword."""
+    """The default excitation of one kind, with any setting overridden by keyword.
+
+    ``duration_s`` [s] and ``sample_rate_Hz`` [Hz] set the record, ``command_max_V`` [V] the
+    command range; ``seed`` seeds the random signals (not the step)."""
     settings = dict(DEFAULT_SETTINGS.get(kind, {}))
     settings.update(overrides)
     if kind != "step":
@@ -58,7 +61,8 @@ def default_excitation(kind: str, duration_s: float, *, seed: int = 0,
 def stand_data_from_result(result: SimulationResult, *, seed: int, noise: bool = True,
                            metadata: dict | None = None) -> StandData:
     """What the stand records of a simulated run: the measurement chain applied to its
-    channels (``noise=False`` gives the noise-free, unquantised truth)."""
+    channels (``noise=False`` gives the noise-free, unquantised truth) of ``result``, the noise
+    seeded by ``seed``; ``metadata`` is added to the record's metadata."""
     truth = result.truth_channels()
     if noise:
         channels = MeasurementChain.from_stand(result.params.stand).measure(truth, seed)
@@ -84,7 +88,11 @@ def stand_data_from_result(result: SimulationResult, *, seed: int, noise: bool =
 def run_experiment(params: PlantParams, excitation: Excitation, *, seed: int = 0,
                    initial_stroke_m: float | None = None, noise: bool = True) -> tuple[StandData, SimulationResult]:
     """Run one stand experiment: the command is quantised by the DAC, the plant simulated, the
-    channels measured. Returns the stand record and the noise-free simulation."""
+    channels measured. Returns the stand record and the noise-free simulation.
+
+    ``params`` is the plant, ``excitation`` the command, ``seed`` seeds the measurement noise,
+    ``initial_stroke_m`` [m] is the holding start (default mid-stroke) and ``noise=False``
+    records the noise-free channels."""
     stand, valve = params.stand, params.valve
     command = quantise_command(excitation.command_V, stand.command_quantum_V, valve.command_max_V)
     result = simulate(params, command, sample_rate_Hz=excitation.sample_rate_Hz,

@@ -49,7 +49,8 @@ FIG3_COLUMNS = ("time_s", "stroke_m", "alpha1_rad", "alpha1_deg", "r_D_m", "v_D_
 
 
 def fig3_stroke_rate_m_per_s(flow_m3_per_s: float = 0.33e-3, area_m2: float = 1.14e-3) -> float:
-    """Piston speed for lifting, eq 4: ``S' = Q_1 / A_1`` [m/s].
+    """Piston speed for lifting, eq 4: ``S' = Q_1 / A_1`` [m/s], with the flow
+    ``flow_m3_per_s`` Q_1 [m^3/s] into the piston-side area ``area_m2`` A_1 [m^2].
 
     >>> round(fig3_stroke_rate_m_per_s(), 4)
     0.2895
@@ -59,7 +60,8 @@ def fig3_stroke_rate_m_per_s(flow_m3_per_s: float = 0.33e-3, area_m2: float = 1.
 
 def fig3_traverse_time_s(geometry: Geometry, flow_m3_per_s: float = 0.33e-3,
                          area_m2: float = 1.14e-3) -> float:
-    """Time to cover the stroke ``Delta S`` (eq 1) at the constant speed of eq 4 [s].
+    """Time to cover the stroke ``Delta S`` (eq 1) of ``geometry`` at the constant speed of
+    eq 4 [s] (``flow_m3_per_s`` and ``area_m2`` as for :func:`fig3_stroke_rate_m_per_s`).
 
     >>> from tlw.plant.params import load_params
     >>> round(fig3_traverse_time_s(load_params().geometry), 3)

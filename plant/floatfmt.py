@@ -189,8 +189,8 @@ _LAYOUT, _LAYOUT_LEN = _layouts()
 
 
 def csv_rows(values: np.ndarray) -> Iterator[bytes]:
-    """CSV lines of a finite float64 array ``(n_rows, n_cols)``, each value as repr() writes
-    it, in chunks of bytes."""
+    """CSV lines of ``values``, a finite float64 array ``(n_rows, n_cols)``, each value as
+    repr() writes it, in chunks of bytes."""
     n, m = values.shape
     rows = max(1, _CHUNK_VALUES // m)
     src = np.empty((rows * m, _SLOT), np.uint8)

@@ -47,7 +47,8 @@ def _dat_signals(path: Path) -> dict[str, np.ndarray]:
 
 
 def read_foreign_file(path: str | os.PathLike[str], mapping: ColumnMapping) -> StandData:
-    """A foreign record (.csv, .mat or .dat) as stand data in SI units (see the module doc)."""
+    """The foreign record ``path`` (.csv, .mat or .dat) as stand data in SI units, its columns
+    read through ``mapping`` (see the module doc)."""
     p = Path(path)
     if not p.is_file():
         raise StandDataError(f"{p}: file not found")

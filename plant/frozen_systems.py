@@ -9,9 +9,10 @@ __all__ = ["read_only_system"]
 
 
 def read_only_system(sys):
-    """A copy of a python-control StateSpace or TransferFunction whose matrices (or
-    coefficient arrays) are read-only, so that a system held by a frozen result cannot be
-    changed behind its back; python-control's operations return new systems and accept it."""
+    """A copy of ``sys``, a python-control StateSpace or TransferFunction (or None), whose
+    matrices (or coefficient arrays) are read-only, so that a system held by a frozen result
+    cannot be changed behind its back; python-control's operations return new systems and accept
+    it."""
     if sys is None:
         return None
     sys = copy.deepcopy(sys)

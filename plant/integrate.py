@@ -156,7 +156,8 @@ def _method(name: str):
 
 def integrate(y0, u, dt, p, rtol, method="bs23"):
     """States on the sample grid, shape (n, N_STATES), for the commands u (n,) [V] held over
-    each interval dt [s], from y0 (N_STATES,), with parameter vector p (N_PARAMS,).
+    each interval dt [s], from y0 (N_STATES,), with parameter vector p (N_PARAMS,), relative
+    tolerance rtol and the embedded Runge-Kutta pair ``method`` ("bs23" or "dp45").
 
     Returns (states, status, accepted steps, rejected steps).
     """
@@ -181,7 +182,8 @@ def _batch(y0s, us, dt, ps, rtol, a, b, e, expo, span, scale):
 
 
 def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
-    """A batch of variants in parallel threads: y0s (v, N_STATES), us (v, n), ps (v, N_PARAMS).
+    """A batch of variants in parallel threads: y0s (v, N_STATES), us (v, n), ps (v, N_PARAMS);
+    sample interval ``dt`` [s], ``rtol`` and ``method`` as for :func:`integrate`.
 
     Returns (states (v, n, N_STATES), status (v,)).
     """
@@ -254,7 +256,8 @@ def _step_into(y, u, dt, p, rtol, a, b, e, expo, scale, out, k, tmp):
 def make_stepper(method="bs23"):
     """A function ``step(y, u, dt, p, rtol) -> (y_next, status)`` that advances the plant by one
     sample interval with the command held: the closed-loop runner's plant step (about 10 us;
-    :func:`_step_into`, which allocates nothing but the returned state)."""
+    :func:`_step_into`, which allocates nothing but the returned state), with the Runge-Kutta
+    pair ``method`` ("bs23" or "dp45")."""
     a, b, e, expo, _ = _method(method)
     announce_first_build(_step_into, "the plant's sample step", 20)
     out = np.empty((2, N_STATES))

@@ -44,7 +44,7 @@ def jsonable(obj: Any) -> Any:
 
 def dumps(obj: Any, *, seed: int | None = None, indent: int | None = None) -> str:
     """The JSON text of ``obj``; a top-level mapping is headed by ``tlw_version`` (and
-    ``seed`` when given)."""
+    ``seed`` when given), indented by ``indent`` spaces (default one line)."""
     data = jsonable(obj)
     if isinstance(data, dict):
         from tlw import __version__

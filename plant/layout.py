@@ -67,7 +67,7 @@ _ENCODINGS = {"capacity_model": CAPACITY_MODELS, "spool_model": SPOOL_MODELS}
 
 
 def pack(params: PlantParams) -> np.ndarray:
-    """The parameter vector of one variant, shape (N_PARAMS,), in SI units."""
+    """The parameter vector of one variant ``params``, shape (N_PARAMS,), in SI units."""
     out = np.empty(N_PARAMS)
     for i, (_, section, key) in enumerate(_FIELDS):
         value = getattr(getattr(params, section), key)

@@ -49,7 +49,7 @@ def check_input_file(path: str | os.PathLike[str], max_bytes: int, *, what: str 
     """`path` as a Path after checking that it is a regular file of at most `max_bytes`.
 
     Raises `error` (one line) for a missing, unreadable or non-regular file (a directory, a
-    device, a pipe) and for one that is too large.
+    device, a pipe) and for one that is too large; `what` names the file in the message.
     """
     p = Path(os.fspath(path))
     try:
@@ -70,7 +70,8 @@ def check_input_file(path: str | os.PathLike[str], max_bytes: int, *, what: str 
 
 def read_text_limited(path: str | os.PathLike[str], max_bytes: int, *, what: str = "file",
                       error: type[TlwError] = TlwError) -> str:
-    """The UTF-8 text of a regular file of at most `max_bytes`; `error` otherwise."""
+    """The UTF-8 text of a regular file `path` of at most `max_bytes`; `error` otherwise
+    (`what` names the file in the message)."""
     p = check_input_file(path, max_bytes, what=what, error=error)
     try:
         with open(p, "rb") as fh:
@@ -88,7 +89,8 @@ def read_text_limited(path: str | os.PathLike[str], max_bytes: int, *, what: str
 
 def read_toml(path: str | os.PathLike[str], *, what: str = "TOML file",
               error: type[TlwError] = TlwError, max_bytes: int = MAX_TOML_BYTES) -> dict[str, Any]:
-    """A TOML file parsed, with every failure as one line of `error`."""
+    """The TOML file `path` of at most `max_bytes` parsed, with every failure as one line of
+    `error` naming the file as `what`."""
     text = read_text_limited(path, max_bytes, what=what, error=error)
     try:
         return tomllib.loads(text)
@@ -105,7 +107,8 @@ def _reject_constant(name: str):
 def read_json(path: str | os.PathLike[str], *, what: str = "JSON file",
               error: type[TlwError] = TlwError, max_bytes: int = MAX_JSON_BYTES,
               finite: bool = True) -> Any:
-    """A JSON file parsed, with every failure as one line of `error`. NaN and Infinity (not
+    """The JSON file `path` of at most `max_bytes` parsed, with every failure as one line of
+    `error` naming the file as `what`. NaN and Infinity (not
     JSON) are refused unless `finite` is False (for a caller that names the key itself,
     :func:`first_non_finite`)."""
     text = read_text_limited(path, max_bytes, what=what, error=error)
@@ -120,8 +123,8 @@ def read_json(path: str | os.PathLike[str], *, what: str = "JSON file",
 
 
 def first_non_finite(obj: Any, where: str = "") -> tuple[str, float] | None:
-    """(key path, value) of the first NaN or infinity in parsed JSON, None if there is none:
-    ``system.num[0]``."""
+    """(key path, value) of the first NaN or infinity in parsed JSON `obj`, None if there is
+    none: ``system.num[0]``; `where` is the key path of `obj` itself."""
     if isinstance(obj, float):
         return None if obj == obj and abs(obj) != float("inf") else (where or "value", obj)
     if isinstance(obj, dict):
@@ -139,7 +142,8 @@ def first_non_finite(obj: Any, where: str = "") -> tuple[str, float] | None:
 
 def check_samples(duration_s: float, sample_rate_Hz: float, *, error: type[TlwError] = TlwError,
                   where: str = "record", max_samples: int = MAX_SAMPLES) -> int:
-    """The number of samples of a record, refused above `max_samples`."""
+    """The number of samples of a record of `duration_s` [s] at `sample_rate_Hz` [Hz], refused
+    above `max_samples` with `error` naming the record as `where`."""
     n = float(duration_s) * float(sample_rate_Hz)
     if not n <= max_samples:
         raise error(f"{where}: {duration_s:g} s at {sample_rate_Hz:g} Hz is {n:.3g} samples, more "

@@ -109,8 +109,8 @@ def _polynomial_text(c: np.ndarray) -> str:
 
 
 def tidy_polynomial(c, w_lo: float, w_hi: float, rtol: float = 1e-8) -> np.ndarray:
-    """Coefficients of a polynomial in s with the round-off terms of a state-space to
-    transfer-function conversion set to zero: a term ``c_k s^k`` whose size is below ``rtol``
+    """Coefficients ``c`` (highest power first) of a polynomial in s with the round-off terms
+    of a state-space to transfer-function conversion set to zero: a term ``c_k s^k`` whose size is below ``rtol``
     times the largest term's at both ends of the band ``[w_lo, w_hi]`` [rad/s] (the system's
     smallest and largest nonzero pole magnitudes; a monomial's share is monotonic in between)
     is dropped, and leading zeros go.

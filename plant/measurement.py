@@ -185,7 +185,7 @@ class MeasurementChain:
 
     @classmethod
     def from_stand(cls, stand: Stand) -> "MeasurementChain":
-        """The chain of a validated :class:`~tlw.plant.params.Stand` section."""
+        """The chain of ``stand``, a validated :class:`~tlw.plant.params.Stand` section."""
         needed = ("position_quantum_m", "position_noise_m", "pressure_noise_Pa", "force_noise_N")
         missing = [name for name in needed if not hasattr(stand, name)]
         if missing:

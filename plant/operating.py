@@ -24,7 +24,21 @@ __all__ = ["OperatingPoint", "steady_state"]
 
 @dataclass(frozen=True)
 class OperatingPoint:
-    """A steady state of the plant at a frozen stroke [SI units]."""
+    """A steady state of the plant at a frozen stroke [SI units].
+
+    Attributes
+    ----------
+    stroke_m : float
+        Stroke S_AB [m].
+    command_V : float
+        Valve command [V].
+    spool_opening : float
+        Relative spool opening (the spool state of :mod:`tlw.plant.layout`).
+    stroke_rate_m_per_s : float
+        Stroke rate [m/s] (zero at a holding point).
+    pressure_1_Pa, pressure_2_Pa : float
+        Chamber pressures, piston and rod side [Pa].
+    """
 
     stroke_m: float
     command_V: float
@@ -81,7 +95,8 @@ def _guess(params: PlantParams, stroke: float, xs: float, pv: np.ndarray) -> lis
 
 
 def steady_state(params: PlantParams, stroke_m: float, command_V: float = 0.0) -> OperatingPoint:
-    """The steady state at stroke ``stroke_m`` [m] and valve command ``command_V`` [V].
+    """The steady state of the plant ``params`` at stroke ``stroke_m`` [m] and valve command
+    ``command_V`` [V].
 
     Raises :class:`ParameterError` if the stroke is outside the cylinder's range or the
     balance has no solution (for example a load the supply pressure cannot hold).

@@ -7,11 +7,11 @@ atomically, and returns a JSON-able summary naming the files.
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
+from .jsonio import dumps
 from .atomic import OutputPathError, atomic_write_group, check_output_path, ensure_directory
 from .errors import SignalError
 from .limits import check_samples
@@ -33,11 +33,12 @@ def _csv_text(frame) -> str:
 
 
 def _json_text(payload: dict) -> str:
-    return json.dumps(payload, indent=2, allow_nan=False) + "\n"
+    return dumps(payload, indent=2, seed=payload.get("seed")) + "\n"
 
 
 def write_fig3(params: PlantParams, out_dir: Path, *, force: bool = False) -> dict:
-    """fig3.png, fig3.csv (the table) and fig3.json (summary) in ``out_dir``."""
+    """fig3.png, fig3.csv (the table) and fig3.json (summary) of the geometry of ``params`` in
+    ``out_dir``; existing files are replaced only with ``force``."""
     table = fig3_table(params.geometry)
     files = {out_dir / "fig3.png": None, out_dir / "fig3.csv": None, out_dir / "fig3.json": None}
     summary = {
@@ -58,7 +59,8 @@ def write_fig3(params: PlantParams, out_dir: Path, *, force: bool = False) -> di
 
 def write_fig56(params: PlantParams, out_dir: Path, *, command_V: float = 10.0,
                 force: bool = False) -> dict:
-    """fig5.png, fig6.png, fig56.csv and fig56.json in ``out_dir``."""
+    """fig5.png, fig6.png, fig56.csv and fig56.json in ``out_dir``: the response of ``params``
+    to a valve step to ``command_V`` [V]; existing files are replaced only with ``force``."""
     table = step_response_table(params, command_V=command_V)
     names = ("fig5.png", "fig6.png", "fig56.csv", "fig56.json")
     paths = [out_dir / n for n in names]
@@ -97,7 +99,33 @@ def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_pa
                      seed: int = 0, initial_stroke_m: float | None = None,
                      sample_rate_Hz: float | None = None, noise: bool = True, force: bool = False,
                      plot: bool = True, **overrides) -> dict:
-    """Simulate one stand experiment; write its stand-data CSV and a plot beside it (.png)."""
+    """Simulate one stand experiment; write its stand-data CSV and a plot beside it (.png).
+
+    Parameters
+    ----------
+    params : PlantParams
+        The plant.
+    signal : str
+        Kind of excitation (see :func:`~tlw.plant.experiments.default_excitation`).
+    duration_s : float
+        Length of the record [s].
+    csv_path : Path
+        The stand-data CSV to write.
+    seed : int
+        Seed of the excitation and the measurement noise.
+    initial_stroke_m : float, optional
+        Holding stroke at the start [m]; default mid-stroke.
+    sample_rate_Hz : float, optional
+        Sample rate [Hz]; default the stand's.
+    noise : bool
+        Record measured (noisy, quantised) channels; False records the truth.
+    force : bool
+        Replace existing files.
+    plot : bool
+        Write the plot beside the CSV.
+    **overrides
+        Settings of the excitation.
+    """
     csv_path, png_path = _record_paths(csv_path, plot, force)
     rate = params.stand.sample_rate_Hz if sample_rate_Hz is None else sample_rate_Hz
     if rate > 0 and duration_s > 0:
@@ -118,7 +146,9 @@ def write_experiment(params: PlantParams, signal: str, duration_s: float, csv_pa
 def write_sliding_experiment(params: PlantParams, settings, csv_path: Path, *, seed: int = 0,
                              noise: bool = True, force: bool = False, plot: bool = True) -> dict:
     """Simulate a small-signal experiment about a constant speed
-    (:func:`~tlw.plant.small_signal.sliding_experiment`); write its stand-data CSV and a plot."""
+    (:func:`~tlw.plant.small_signal.sliding_experiment` of ``params`` with ``settings``,
+    ``seed`` and ``noise``); write its stand-data CSV ``csv_path`` and, with ``plot``, a plot
+    beside it; existing files are replaced only with ``force``."""
     from .small_signal import sliding_experiment
     csv_path, png_path = _record_paths(csv_path, plot, force)
     duration_s = float(settings.period_s) * (int(settings.periods) + 1)   # with the run-in
@@ -157,7 +187,8 @@ EXAMPLE_DURATION_S = 10.0
 
 
 def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -> list[str]:
-    """Regenerate the example experiments of ``data/`` (the command is ``tlw examples``)."""
+    """Regenerate the example experiments of ``data/`` (the command is ``tlw examples``) with
+    the plant ``params`` in ``out_dir``; existing files are replaced only with ``force``."""
     ensure_directory(out_dir)
     targets = [out_dir / f"{signal}_payload{int(m)}kg.csv" for signal, m in EXAMPLE_SET]
     for path in targets:

@@ -28,7 +28,11 @@ __all__ = ["step_response_table", "plot_fig5", "plot_fig6", "step_response_summa
 
 def step_response_table(params: PlantParams, *, command_V: float = 10.0, step_time_s: float = 0.05,
                         duration_s: float = 0.8, sample_rate_Hz: float = 10000.0) -> pd.DataFrame:
-    """Simulate the step and tabulate the signals of Figs. 5-6 (SI units, one row a sample)."""
+    """Simulate the step and tabulate the signals of Figs. 5-6 (SI units, one row a sample).
+
+    The plant ``params`` starts at rest at the shortest stroke; the command steps from 0 to
+    ``command_V`` [V] at ``step_time_s`` [s]; the record lasts ``duration_s`` [s] sampled at
+    ``sample_rate_Hz`` [Hz]."""
     n = int(round(duration_s * sample_rate_Hz))
     k_step = int(round(step_time_s * sample_rate_Hz))
     u = np.zeros(n)
@@ -54,7 +58,8 @@ def step_response_table(params: PlantParams, *, command_V: float = 10.0, step_ti
 
 
 def step_response_summary(table: pd.DataFrame) -> dict:
-    """Figures of the step response: peaks, the speed plateau, time to the end stop."""
+    """Figures of the step response ``table`` of :func:`step_response_table`: peaks, the speed
+    plateau, time to the end stop."""
     t = table["time_s"].to_numpy()
     v = table["piston_velocity_m_per_s"].to_numpy()
     after = t >= table.attrs.get("step_time_s", 0.0)
@@ -81,7 +86,8 @@ def _axes_pair(title: str) -> tuple[Figure, tuple]:
 
 
 def plot_fig5(table: pd.DataFrame) -> Figure:
-    """Fig. 5: chamber pressures and piston velocity after the valve step."""
+    """Fig. 5: chamber pressures and piston velocity after the valve step, from ``table`` of
+    :func:`step_response_table`."""
     fig, (ax_p, ax_v) = _axes_pair("Fig. 5: pressure p1 and velocity v_s of the cylinder")
     t = table["time_s"]
     for column, style, label in (("pressure_1_Pa", "-", "p1 (piston side)"),
@@ -95,7 +101,8 @@ def plot_fig5(table: pd.DataFrame) -> Figure:
 
 
 def plot_fig6(table: pd.DataFrame) -> Figure:
-    """Fig. 6: end-point velocity v_D and placement x_D after the valve step."""
+    """Fig. 6: end-point velocity v_D and placement x_D after the valve step, from ``table``
+    of :func:`step_response_table`."""
     fig, (ax_v, ax_x) = _axes_pair("Fig. 6: velocity v_D and placement x_D of the end point")
     t = table["time_s"]
     ax_v.plot(t, table["v_D_m_per_s"])

@@ -79,9 +79,10 @@ class Geometry(_Section):
     Attributes
     ----------
     l_ac_m, l_bc_m, l_cd_m : float
-        Lengths l_AC (frame), l_BC (lever of the cylinder about C) and l_CD (link) [m].
+        Lengths l_AC (fixed link from the cylinder's base joint A to the pivot C), l_BC (from
+        the rod joint B to C) and l_CD (from C to the end point D) [m].
     tau_rad : float
-        Angle tau of Fig. 2 [rad].
+        Angle tau of the fixed link AC (eqs 2-3) [rad].
     stroke_min_m, stroke_max_m : float
         Shortest and longest pin-to-pin length S_AB of the cylinder [m].
     """

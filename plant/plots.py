@@ -23,7 +23,8 @@ _PRESSURES = (("supply_pressure_Pa", "supply p_s"), ("pressure_1_Pa", "p1 (pisto
 
 
 def plot_stand_frame(frame: pd.DataFrame, title: str = "") -> Figure:
-    """Command, position, pressures and force of one stand record against time."""
+    """Command, position, pressures and force of one stand record ``frame`` against time, under
+    ``title``."""
     fig = Figure(figsize=(8.0, 8.0), layout="constrained")
     axes = fig.subplots(4, 1, sharex=True)
     t = frame["time_s"]
@@ -49,7 +50,7 @@ def plot_stand_frame(frame: pd.DataFrame, title: str = "") -> Figure:
 
 
 def figure_png(fig: Figure, dpi: int = 110) -> bytes:
-    """The figure as PNG bytes (for atomic writing)."""
+    """The figure ``fig`` as PNG bytes at ``dpi`` dots per inch (for atomic writing)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()

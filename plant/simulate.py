@@ -200,7 +200,8 @@ def simulate(params: PlantParams, command_V, *, sample_rate_Hz: float | None = N
     command_V : (n,) array [V], or an excitation with ``command_V`` and ``settings``
     sample_rate_Hz : sample rate of the command [Hz]; default the excitation's, else the stand's
     initial : an :class:`OperatingPoint` or a state vector (N_STATES,); default: the holding
-        steady state (valve centred) at ``initial_stroke_m``, default mid-stroke [m]
+        steady state (valve centred) at ``initial_stroke_m``
+    initial_stroke_m : stroke of the default initial state [m]; default mid-stroke
     rtol : relative tolerance of the integrator (absolute: rtol times each state's scale)
     method : "bs23" (default) or "dp45"
     """
@@ -225,6 +226,7 @@ def simulate_batch(variants: list[PlantParams], command_V, *, sample_rate_Hz: fl
     ``command_V`` is one command (n,) for all or one per variant (v, n). Each variant starts
     from its own holding steady state at ``initial_stroke_m``. Returns the states, shape
     (v, n, N_STATES); use :func:`simulate` on one variant for the derived signals.
+    ``sample_rate_Hz``, ``rtol`` and ``method`` are as for :func:`simulate`.
     """
     if not variants:
         raise ParameterError("variants: expected at least one parameter set")

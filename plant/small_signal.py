@@ -83,7 +83,8 @@ class SlidingSettings:
 
 
 def sliding_operating_point(params: PlantParams, settings: SlidingSettings) -> dict:
-    """The operating point of a sliding experiment: bias [V], the steady speed there [m/s],
+    """The operating point of the plant ``params`` in a sliding experiment with ``settings``:
+    bias [V], the steady speed there [m/s],
     the chamber pressures [Pa], the centre stroke [m] and the payload [kg]."""
     g = params.geometry
     stroke = g.mid_stroke_m if settings.stroke_m is None else settings.stroke_m
@@ -101,7 +102,9 @@ def sliding_operating_point(params: PlantParams, settings: SlidingSettings) -> d
 
 def sliding_experiment(params: PlantParams, settings: SlidingSettings = SlidingSettings(), *,
                        seed: int = 0, noise: bool = True) -> StandData:
-    """Simulate an open-loop experiment about a constant speed (see the module docstring).
+    """Simulate an open-loop experiment of the plant ``params`` about a constant speed set by
+    ``settings`` (see the module docstring); ``seed`` seeds the multisine and the noise,
+    ``noise=False`` records the noise-free channels.
 
     The stand record (time from 0 at the first recorded period) carries its operating point
     and the excitation in ``metadata["small_signal"]``. Raises :class:`ParameterError` if the

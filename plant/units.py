@@ -280,7 +280,7 @@ class ColumnMapping:
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike[str]) -> ColumnMapping:
-        """A mapping from a TOML file with the keys of :meth:`from_dict`."""
+        """A mapping from the TOML file ``path`` with the keys of :meth:`from_dict`."""
         p = Path(path)
         try:
             with p.open("rb") as f:

@@ -25,7 +25,8 @@ __all__ = ["real", "positive", "non_negative", "finite_array", "finite_or_none"]
 
 
 def real(name: str, value: Any, *, error: type[Exception] = ParameterError) -> float:
-    """A finite real number (bool is not a number here)."""
+    """``value`` as a finite real number (bool is not a number here); otherwise ``error``
+    naming it ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise error(f"{name}: expected a number, got {value!r}")
     if not math.isfinite(float(value)):
@@ -44,17 +45,19 @@ def _bounded(name: str, value: Any, error, zero_ok: bool) -> float:
 
 def positive(name: str, value: Any, *, error: type[Exception] = ParameterError,
              zero_ok: bool = False) -> float:
-    """A finite number > 0 (>= 0 with ``zero_ok``)."""
+    """``value`` as a finite number > 0 (>= 0 with ``zero_ok``); otherwise ``error`` naming it
+    ``name``."""
     return _bounded(name, value, error, zero_ok)
 
 
 def non_negative(name: str, value: Any, *, error: type[Exception] = ParameterError) -> float:
-    """A finite number >= 0."""
+    """``value`` as a finite number >= 0; otherwise ``error`` naming it ``name``."""
     return _bounded(name, value, error, True)
 
 
 def finite_array(name: str, x: Any, *, error: type[Exception] = ParameterError) -> np.ndarray:
-    """``x`` as a float array with every entry finite; the error names the first bad entry."""
+    """``x`` as a float array with every entry finite; the ``error`` names ``name`` and the
+    first bad entry."""
     try:
         a = np.asarray(x, dtype=float)
     except (TypeError, ValueError):
@@ -68,6 +71,6 @@ def finite_array(name: str, x: Any, *, error: type[Exception] = ParameterError) 
 
 
 def finite_or_none(x: Any) -> float | None:
-    """A figure for a table or JSON: the float, or None when it is not finite."""
+    """A figure for a table or JSON: ``x`` as a float, or None when it is not finite."""
     x = float(x)
     return x if math.isfinite(x) else None

@@ -487,7 +487,8 @@ def write_report(path: str | os.PathLike[str], study: Any, spec_result: Any = No
                  force: bool = False, title: str = "tlw robustness report") -> Path:
     """Render the report and write it atomically to `path`, and beside it the worst run of
     each controller that the study kept (``study.worst_records``) as a stand-data CSV,
-    ``<controller>_worst.csv`` (:mod:`tlw.report.worst`).
+    ``<controller>_worst.csv`` (:mod:`tlw.report.worst`). ``study``, ``spec_result`` and
+    ``title`` are as for :func:`render_report`.
 
     Raises :class:`tlw.plant.atomic.OutputExistsError` before rendering or writing anything
     when `path` or one of the CSVs exists and `force` is False,

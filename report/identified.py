@@ -126,7 +126,7 @@ class IdentifiedDistribution:
 
     @classmethod
     def from_file(cls, path: str) -> "IdentifiedDistribution":
-        """The distribution of a grey-box model file (StudyError for any other file)."""
+        """The distribution of the grey-box model file ``path`` (StudyError for any other file)."""
         model = load_model(path)
         if not isinstance(model, GreyBoxModel):
             raise StudyError(f"model_file: expected a grey-box model file (with a covariance of "

@@ -49,6 +49,7 @@ from tlw.design.plant_model import DesignModel
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import inflated_mass_kg
 from tlw.design.verdict import judge
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write, remove_stale_temporaries
 from tlw.plant.params import params_to_dict
 
@@ -75,8 +76,9 @@ _CONTROLLERS: dict[tuple[str, str], Controller] = {}
 
 @dataclass(frozen=True, eq=False)
 class TaskContext:
-    """What every task of a study shares: the design model (cloudpickle), its token, the
-    nominal scenario's settings, the integrator tolerance and the study fingerprint."""
+    """What every task of a study shares: the design model (cloudpickle, ``model_blob``), its
+    ``token``, the nominal ``scenario``'s settings, the integrator tolerance ``rtol`` and the
+    study ``fingerprint``."""
 
     model_blob: bytes
     token: str
@@ -93,8 +95,8 @@ class Task:
 
 
 def model_token(dm: DesignModel) -> str:
-    """A digest of what the design depends on: the discrete system, sample time, operating
-    stroke and the plant parameters."""
+    """A digest of what the design from ``dm`` depends on: the discrete system, sample time,
+    operating stroke and the plant parameters."""
     h = hashlib.sha256()
     for m in (dm.sys_d.A, dm.sys_d.B, dm.sys_d.C, dm.sys_d.D):
         h.update(np.ascontiguousarray(m, dtype=float).tobytes())
@@ -110,7 +112,8 @@ def _model(ctx: TaskContext) -> DesignModel:
 
 
 def design_controller(ctx: TaskContext, name: str) -> Controller:
-    """The controller ``name`` designed from the context's model, cached in this process."""
+    """The controller ``name`` designed from the model of the context ``ctx``, cached in this
+    process."""
     key = (ctx.token, name)
     if key not in _CONTROLLERS:
         _CONTROLLERS[key] = build_controller(name, _model(ctx))
@@ -141,7 +144,8 @@ class Simulated:
 
 
 def simulate(ctx: TaskContext, controller_name: str, spec: ScenarioSpec) -> Simulated:
-    """Run a fresh copy of the designed controller on the scenario's nonlinear plant: the same
+    """Run a fresh copy of the controller ``controller_name`` designed from the model of
+    ``ctx`` on the nonlinear plant of ``spec``: the same
     run, bit for bit, whenever and wherever it is repeated (seeded noise, fixed design)."""
     dm = _model(ctx)
     controller = copy.deepcopy(design_controller(ctx, controller_name))
@@ -156,7 +160,8 @@ def simulate(ctx: TaskContext, controller_name: str, spec: ScenarioSpec) -> Simu
 
 
 def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
-    """Run one (controller, scenario), write its record file, return the record."""
+    """Run one (controller, scenario) ``task`` in the context ``ctx``, write its record file,
+    return the record."""
     dm = _model(ctx)
     spec = task.spec
     t0 = time.perf_counter()
@@ -193,13 +198,13 @@ def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
     row.update({f"identified_{k}": float(v) for k, v in spec.identified.items()})
     record = {"format": FORMAT, "fingerprint": ctx.fingerprint, "row": row, "trace": trace,
               "verdict": _clean_verdict(verdict), "elapsed_s": time.perf_counter() - t0}
-    atomic_write(task.path, json.dumps(record, allow_nan=False), force=True)
+    atomic_write(task.path, dumps(record), force=True)
     return record
 
 
 def read_record(path: str | Path, fingerprint: str) -> dict[str, Any] | None:
-    """The record of a finished task, None if there is no (complete) file; StudyError for the
-    file of another study."""
+    """The record of a finished task in the file ``path``, None if there is no (complete) file;
+    StudyError for the file of another study (a ``fingerprint`` other than this one)."""
     try:
         record = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -219,6 +224,8 @@ class ProgressBar:
     """A text progress bar on a stream (default stderr): bar, done/total, percent, ETA.
 
     Redraws in place on a terminal (at most every 0.2 s); elsewhere writes a line per 10 %.
+    ``total`` tasks; ``enabled=False`` draws nothing; ``label`` heads the bar, ``width`` is
+    its length in characters.
     """
 
     def __init__(self, total: int, *, enabled: bool = True, stream: TextIO | None = None,
@@ -241,6 +248,7 @@ class ProgressBar:
                 f"{100 * frac:3.0f}% ETA {eta_s}")
 
     def update(self, n: int = 1) -> None:
+        """Count ``n`` more tasks done and redraw."""
         self.done += n
         if not self.enabled:
             return
@@ -374,7 +382,9 @@ def _run_dask(tasks, ctx, bar, scheduler):
 def execute(tasks: Sequence[Task], ctx: TaskContext, *, n_workers: int | None = None,
             scheduler: Any = None, progress: bool = True,
             on_start: Callable[[int, int], None] | None = None) -> int:
-    """Run the tasks whose record file is missing; return how many ran.
+    """Run the ``tasks`` whose record file is missing, in the context ``ctx``; return how many
+    ran. ``progress`` draws a :class:`ProgressBar`; ``on_start(n_to_run, n_tasks)`` is called
+    before the first task.
 
     ``scheduler``: a dask.distributed address or Client (then ``n_workers`` is ignored);
     otherwise ``n_workers`` local processes (default ``os.cpu_count()``; 1: in this process).

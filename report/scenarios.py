@@ -205,7 +205,7 @@ class StudyDefinition:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "StudyDefinition":
-        """From a TOML-like dict: the attribute names, ``scenario`` a table of
+        """From ``data``, a TOML-like dict: the attribute names, ``scenario`` a table of
         :class:`~tlw.design.runner.Scenario` fields (default: the class default's)."""
         if not isinstance(data, Mapping):
             raise StudyError(f"study: expected a table, got {type(data).__name__}")
@@ -234,7 +234,8 @@ class StudyDefinition:
 
     @classmethod
     def from_toml(cls, source: str | Path | Mapping[str, Any]) -> "StudyDefinition":
-        """From a TOML file (its top level, or its ``[study]`` table) or an already parsed dict."""
+        """From ``source``, a TOML file (its top level, or its ``[study]`` table) or an already
+        parsed dict."""
         if isinstance(source, Mapping):
             return cls.from_dict(source)
         data = read_toml(source, what="study definition", error=StudyError)
@@ -256,6 +257,9 @@ class StudyDefinition:
 @dataclass(frozen=True, eq=False)
 class ScenarioSpec:
     """One plant of a study: the values of the quantities it sets and its noise seed.
+
+    ``scenario_id`` names it in the study; ``kind`` is "nominal", "corner", "grid" or
+    "montecarlo".
 
     ``values`` holds the quantities of :data:`RANGE_KEYS` that differ from the base plant;
     ``identified`` the drawn grey-box parameters (short names of
@@ -286,8 +290,8 @@ def _noise_seed(seed: int, scenario_id: str) -> int:
 
 
 def identified_distribution(definition: StudyDefinition) -> IdentifiedDistribution | None:
-    """The distribution the Monte-Carlo draws take the identified parameters from (None
-    without a model file); see :mod:`tlw.report.identified`."""
+    """The distribution the Monte-Carlo draws of the study ``definition`` take the identified
+    parameters from (None without a model file); see :mod:`tlw.report.identified`."""
     if definition.model_file is None:
         return None
     return IdentifiedDistribution.from_file(definition.model_file)

@@ -131,7 +131,8 @@ class Specification:
 
     @classmethod
     def from_toml(cls, source: str | Path | Mapping[str, Any]) -> "Specification":
-        """From a TOML file or its parsed dict; SpecError naming a bad or unknown key."""
+        """From ``source``, a TOML file or its parsed dict; SpecError naming a bad or unknown
+        key."""
         if isinstance(source, Mapping):
             data = source
         else:

@@ -42,6 +42,7 @@ from tlw.design.evaluate import controller_margins
 from tlw.design.verification import verify_on_plant
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.design.verdict import judge
+from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import remove_stale_temporaries
 from tlw.plant.params import load_params, params_to_dict
 
@@ -184,8 +185,9 @@ class StudyResult:
                 "failures": _clean(failed_runs(self.runs).to_dict(orient="records"))}
 
     def to_json(self, indent: int | None = None) -> str:
-        """The whole result as JSON text (see :meth:`to_dict`)."""
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+        """The whole result as JSON text (see :meth:`to_dict`), indented by ``indent`` spaces
+        (default one line)."""
+        return dumps(self.to_dict(), indent=indent)
 
     def to_csv(self) -> str:
         """The runs table as CSV text (floats at full precision, NaN as an empty field)."""
@@ -193,7 +195,7 @@ class StudyResult:
 
     @classmethod
     def from_json(cls, text: str) -> "StudyResult":
-        """The inverse of :meth:`to_json`."""
+        """The inverse of :meth:`to_json`: the result from the JSON ``text``."""
         data = json.loads(text)
         if not isinstance(data, dict) or data.get("format") != "tlw-study":
             raise StudyError("study JSON: expected a 'tlw-study' document")

@@ -55,12 +55,13 @@ def verdict_row(verdict: Verdict) -> dict[str, Any]:
 
 
 def diverged_row(why: str) -> dict[str, Any]:
-    """The verdict columns of a run that left no trajectory (the plant integration failed)."""
+    """The verdict columns of a run that left no trajectory (the plant integration failed,
+    ``why``)."""
     return {"status": "diverged", "verdict_passed": False, "verdict_failures": f"diverged: {why}"}
 
 
 def failure_kind(status: str, passed: bool) -> str | None:
-    """The failure kind of a run (None for a passed run)."""
+    """The failure kind of a run of verdict ``status`` (None for a ``passed`` run)."""
     if passed:
         return None
     return "command_chatter" if status == "settled" else str(status)
@@ -115,8 +116,8 @@ def verdict_counts(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def failed_runs(runs: pd.DataFrame) -> pd.DataFrame:
-    """Every failed run: controller, scenario_id, kind, status, failure kind and the verdict's
-    failure lines, in study order."""
+    """Every failed run of ``runs`` (the study's runs table): controller, scenario_id, kind,
+    status, failure kind and the verdict's failure lines, in study order."""
     cols = ["controller", "scenario_id", "kind", "status", "failure_kind", "failures"]
     if runs.empty or not _has_verdicts(runs):
         return pd.DataFrame(columns=cols)

@@ -41,7 +41,7 @@ def test_d_compares_relative_spreads_of_the_figures_both_sweeps_have():
                 overshoot=(1.0, 2.0, 4.0))
     found = _finding(paper_findings({"pi": steep, "deadbeat": flat}), "d")
     assert found["holds"] is True
-    own = found["evidence"]["deadbeat at its own tuning"]
+    own = found["evidence"]["deadbeat_own_tuning"]
     # (0.33 - 0.30) / 0.30 = 0.1 and (0.9 - 0.4) / 0.5 = 1.0
     assert own["relative_spread"]["settling_time_s"] == pytest.approx(0.1)
     assert found["evidence"]["pi"]["relative_spread"]["settling_time_s"] == pytest.approx(1.0)
@@ -51,7 +51,7 @@ def test_d_compares_relative_spreads_of_the_figures_both_sweeps_have():
     unsettled = _ev("deadbeat", sweep_settling=(0.3, 0.3, None), sweep_passed=(True, True, False),
                     iae=(1e-3, 1e-3, 3e-3))
     found = _finding(paper_findings({"pi": steep, "deadbeat": unsettled}), "d")
-    assert found["evidence"]["deadbeat at its own tuning"]["compared"] == ["overshoot_pct", "iae"]
+    assert found["evidence"]["deadbeat_own_tuning"]["compared"] == ["overshoot_pct", "iae"]
     assert found["holds"] is False
 
 
@@ -63,8 +63,8 @@ def test_d_is_judged_at_the_pis_speed_too():
     found = _finding(paper_findings({"pi": steep, "deadbeat": fast},
                                     deadbeat_matched=(0.4, slow)), "d")
     assert found["holds"] is False
-    assert any(k.startswith("deadbeat slowed to the PI's rise time (400 ms")
-               for k in found["evidence"])
+    assert "deadbeat_slowed_to_pi_rise_time" in found["evidence"]
+    assert found["evidence"]["deadbeat_slowed_period_s"] == 0.4
 
 
 def test_relative_spread_needs_every_run():

@@ -30,7 +30,7 @@ def test_arx_model_file_and_plots(capsys, tmp_path):
     # The bundled PRBS through the dead zone and the A1/A2 asymmetry: a linear model at
     # 100 Hz reaches 88 % in free run (measured), near 100 % one step ahead.
     assert entry["fit_percent_simulation"][0] > 80
-    assert entry["fit_percent_1-step prediction"][0] > 99
+    assert entry["fit_percent_1_step_prediction"][0] > 99
     model = load_model(out)
     assert model.kind == "arx" and model.sys.dt == pytest.approx(0.01)
     assert model.covariance.shape == (8, 8)
