@@ -30,8 +30,32 @@ def run_export(controller: str, *, model: str | None, params_file: str | None,
     """Design ``controller`` (the catalogue's factory, from the plant's linearisation or the
     model file, through the model gate as ``tlw design``) and write it as C into ``out``.
 
-    Returns the summary: controller, design model, sample time [s], precision, provenance,
-    files and ``text`` (what the command prints).
+    Parameters
+    ----------
+    controller : str
+        pi, pid, statefb, lqr, deadbeat, sequence or mpc.
+    model : str or None
+        Model file to design from; None: the plant's linearisation.
+    params_file : str or None
+        Parameter file (TOML) of the plant; None: the paper's set.
+    sample_time_s : float or None
+        Controller sample time [s]; None: the stand's.
+    out : Path
+        Output directory of ``<controller>.h`` and ``<controller>.c``.
+    precision : {"double", "float"}
+        Real type of the generated code.
+    force : bool
+        Overwrite existing files.
+    export_format : {"c"}
+        The output format.
+    accept_model_risk : bool
+        Export from a model the model gate refuses.
+
+    Returns
+    -------
+    dict
+        The summary: controller, design model, sample time [s], precision, provenance, files
+        and ``text`` (what the command prints).
     """
     if controller not in CONTROLLER_NAMES:
         raise DesignError(f"--controller: expected one of {list(CONTROLLER_NAMES)}, got "

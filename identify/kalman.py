@@ -468,8 +468,8 @@ class PlantStateEstimator:
         """Filter a whole record ``data``: a :class:`~tlw.plant.standdata.StandData`, an
         :class:`~tlw.identify.experiment.Experiment` (input ``command_V``), or a command
         array (n,) [V] with ``measurements`` (n, n_z). ``x0`` defaults to
-        :meth:`initial_state` at the first measured stroke (or the nominal mid-stroke), ``P0``
-        (n_x, n_x) [SI] to the filter's initial covariance."""
+        :meth:`initial_state` at the first measured stroke (or the nominal mid-stroke); ``x0``
+        and the initial covariance ``P0`` go to :meth:`initialise`."""
         self._validate()
         t, u, z = self._arrays(data, measurements)
         if x0 is None:

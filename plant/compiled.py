@@ -29,7 +29,7 @@ def _is_cached(dispatcher) -> bool:
 
 def announce_first_build(dispatcher, what: str, typical_s: float) -> None:
     """Print one line to stderr before ``dispatcher``'s first compilation on this machine,
-    naming ``what`` is compiled and its typical compile time ``typical_s`` [s].
+    naming what is compiled (``what``) and the typical compile time ``typical_s`` [s].
 
     Checked once per process and entry point, so the hot paths pay a set lookup.
     """

@@ -107,22 +107,23 @@ def model_token(dm: DesignModel) -> str:
 
 def _model(ctx: TaskContext) -> DesignModel:
     if ctx.token not in _MODELS:
+        # One study's model and controllers at a time: a worker that moves on to another
+        # study drops the last one's, so the cache stays the size of one study's catalogue.
+        _MODELS.clear()
+        _CONTROLLERS.clear()
         _MODELS[ctx.token] = cloudpickle.loads(ctx.model_blob)
     return _MODELS[ctx.token]
 
 
 def design_controller(ctx: TaskContext, name: str) -> Controller:
     """The controller ``name`` designed from the model of the context ``ctx``, cached in this
-    process."""
+    process for the current study only (callers run a deep copy: the cached design is never
+    stepped)."""
     key = (ctx.token, name)
+    model = _model(ctx)
     if key not in _CONTROLLERS:
-        _CONTROLLERS[key] = build_controller(name, _model(ctx))
+        _CONTROLLERS[key] = build_controller(name, model)
     return _CONTROLLERS[key]
-
-
-def _finite(x) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _clean_verdict(verdict) -> dict[str, Any] | None:
@@ -185,14 +186,14 @@ def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
     complete = has_run and not failure and bool(np.all(np.isfinite(result.stroke_m)))
     if complete:
         m = result.step_metrics(step_time_s=scenario.step_time_s)
-        row.update({c: _finite(getattr(m, a)) for c, a in METRIC_COLUMNS.items()})
+        row.update({c: finite_or_none(getattr(m, a)) for c, a in METRIC_COLUMNS.items()})
     else:
         row.update({c: None for c in METRIC_COLUMNS})
     trace = None
     if has_run:
         k = max(1, math.ceil(result.time_s.size / TRACE_POINTS))
         trace = {"time_s": result.time_s[::k].tolist(),
-                 "stroke_m": [_finite(v) for v in result.stroke_m[::k]],
+                 "stroke_m": [finite_or_none(v) for v in result.stroke_m[::k]],
                  "reference_m": result.reference_m[::k].tolist()}
     row["diverged"] = row["status"] == "diverged"
     row.update({f"identified_{k}": float(v) for k, v in spec.identified.items()})
