@@ -203,7 +203,7 @@ def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bo
             yield name, outcome
 
 
-def _gate_model(path: str, accept_risk: bool) -> list[str]:
+def gate_model(path: str, accept_risk: bool) -> list[str]:
     """The model gate (design/model_gate.py) for a linear model file; grey-box files pass."""
     from tlw.design.model_gate import check_model
     from tlw.identify.modelfile import load_model
@@ -270,7 +270,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     params = load_params(params_file)
     model_warnings = []
     if model:
-        model_warnings = _gate_model(model, accept_model_risk)
+        model_warnings = gate_model(model, accept_model_risk)
     dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
           else design_model_from_plant(params, sample_time_s=sample_time_s))
     targets = ([out / f"{n}.json" for n in names] + [out / f"{n}_nominal.csv" for n in names]

@@ -11,7 +11,7 @@ import numpy as np
 from tlw.design.base import DesignError
 from tlw.design.catalogue import CONTROLLER_NAMES, build_controller
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
-from tlw.design_job import MAX_SAMPLE_TIME_S, MIN_SAMPLE_TIME_S, _gate_model
+from tlw.design_job import MAX_SAMPLE_TIME_S, MIN_SAMPLE_TIME_S, gate_model
 from tlw.export.c_controllers import PRECISIONS, write_controller_c
 from tlw.export.provenance import Provenance, file_sha256
 from tlw.plant.atomic import check_output_path
@@ -74,7 +74,7 @@ def run_export(controller: str, *, model: str | None, params_file: str | None,
         check_output_path(out / f"{controller}{suffix}", force=force)
     t0 = time.perf_counter()
     params = load_params(params_file)
-    warnings = _gate_model(model, accept_model_risk) if model else []
+    warnings = gate_model(model, accept_model_risk) if model else []
     dm = (design_model_from_file(model, params, sample_time_s=sample_time_s) if model
           else design_model_from_plant(params, sample_time_s=sample_time_s))
     law = build_controller(controller, dm)

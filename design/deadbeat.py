@@ -113,8 +113,8 @@ import scipy.signal
 
 from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignError, saturate
 from tlw.design.plant_model import DesignModel
-from tlw.design.statefb import (BRYSON, KalmanObserver, LinearObserver, _arrays, _is_physical,
-                                _zeros, ackermann_gain, augment, balance_system, bryson_weights,
+from tlw.design.statefb import (BRYSON, KalmanObserver, LinearObserver, system_arrays, is_physical_model,
+                                transmission_zeros, ackermann_gain, augment, balance_system, bryson_weights,
                                 kalman_gain, lqr_gains, near_cancelled, tracking_gains)
 from tlw.plant.linearise import linearise
 from tlw.plant.operating import steady_state
@@ -172,7 +172,7 @@ def plant_polynomials(design_model: DesignModel, *, cancel_tol: float = 1e-2) ->
     The numerator comes from the Markov parameters h_k = C A^(k-1) B of the balanced system,
     b = a * h (convolution): accurate where the roots of a badly scaled pencil are not.
     """
-    A, B, C = _arrays(design_model.sys_d)
+    A, B, C = system_arrays(design_model.sys_d)
     D = float(np.asarray(design_model.sys_d.D).reshape(-1)[0])
     t = balance_system(A, B, C)
     a_s, b_s, c_s = A * t / t[:, None], B[:, 0] / t, C[0] * t
@@ -519,7 +519,7 @@ def pressure_usage(design_model: DesignModel, step_m: float, sample_time_s: floa
     pressure), the model simulated at its own sample time with the staircase held. None for a
     model without the plant's states (an identified command -> stroke model). ``design_model``
     is the linear model, ``cancel_tol`` as for :class:`DeadBeat`."""
-    if not _is_physical(design_model):
+    if not is_physical_model(design_model):
         return None
     base = design_model.sample_time_s
     hold = int(round(sample_time_s / base))
@@ -528,7 +528,7 @@ def pressure_usage(design_model: DesignModel, step_m: float, sample_time_s: floa
                           f"got {sample_time_s:g} s")
     poly = plant_polynomials(_model_at(design_model, sample_time_s), cancel_tol=cancel_tol)
     levels = _command_response(poly, "ripple_free", step_m)[:poly.order + 1]
-    A, B, _ = _arrays(design_model.sys_d)
+    A, B, _ = system_arrays(design_model.sys_d)
     x, lo, hi = np.zeros(A.shape[0]), np.zeros(2), np.zeros(2)
     for u in np.repeat(np.r_[levels, levels[-1]], hold):
         x = A @ x + B[:, 0] * u
@@ -567,7 +567,7 @@ def choose_settling_period(design_model: DesignModel, step_m: float, *, command_
                 return ts
         elif use <= pressure_fraction:
             return ts
-    why = (f"chamber pressures beyond {pressure_fraction:g} of their range" if _is_physical(design_model)
+    why = (f"chamber pressures beyond {pressure_fraction:g} of their range" if is_physical_model(design_model)
            else "the command staircase reverses")
     raise DesignError(f"dead-beat move of {step_m:g} m: {why} at every period up to {max_hold * base:g} s")
 
@@ -650,7 +650,7 @@ class DampedDeadBeat(Controller):
             raise DesignError(f"command_fraction: expected a share in (0, 1], got {command_fraction}")
         if not (math.isfinite(design_step_m) and design_step_m != 0.0):
             raise DesignError(f"design_step_m: expected a non-zero step, got {design_step_m}")
-        physical = _is_physical(design_model)
+        physical = is_physical_model(design_model)
         measured = (MEASURED if physical else MEASURED[:1]) if measured is None else tuple(measured)
         if measured not in (MEASURED[:1], MEASURED):
             raise DesignError(f"measured: expected {MEASURED[:1]} or {MEASURED}, got {measured}")
@@ -677,8 +677,8 @@ class DampedDeadBeat(Controller):
         levels = _command_response(self.polynomials, "ripple_free", 1.0)[:n + 1]
         #: Taps of the reference filter u_m(k) = sum_i taps[i] r(k - i hold_samples) [V/m].
         self.taps = _ro(np.diff(np.r_[0.0, levels]))
-        self.A, self.B, self.C = _arrays(design_model.sys_d)
-        poles, zeros = np.linalg.eigvals(self.A), _zeros(self.A, self.B, self.C)
+        self.A, self.B, self.C = system_arrays(design_model.sys_d)
+        poles, zeros = np.linalg.eigvals(self.A), transmission_zeros(self.A, self.B, self.C)
         pairs = []
         for p in poles[near_cancelled(poles, zeros, cancel_tol)]:
             q = zeros[np.argmin(np.abs(zeros - p))]
@@ -835,12 +835,12 @@ class DampedDeadBeat(Controller):
         compensated; for a model without the plant's states, its stroke and zero pressures."""
         dm = self.design_model if design_model is None else design_model
         ts = self.sample_time_s
-        if _is_physical(dm):
+        if is_physical_model(dm):
             params = dm.params.replace("cylinder", coulomb_friction_N=0.0)
             lin = linearise(params, dm.operating_stroke_m, 0.0, outputs=MEASURED,
                             dead_zone="compensated")
             return control.c2d(control.ss(lin.ss.A, lin.ss.B, lin.ss.C, lin.ss.D), ts, "zoh")
-        A, B, C = _arrays(_model_at(dm, ts).sys_d)
+        A, B, C = system_arrays(_model_at(dm, ts).sys_d)
         return control.ss(A, B, np.vstack([C[:1], np.zeros((2, A.shape[0]))]), np.zeros((3, 1)), ts)
 
     def loop_transfer(self, design_model: DesignModel | None = None) -> control.StateSpace:

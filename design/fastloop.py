@@ -60,7 +60,7 @@ from tlw.design.pid import PID
 from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
 from tlw.plant.compiled import announce_first_build
-from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, _step_into
+from tlw.plant.integrate import METHODS, STATE_SCALE, STATUS_OK, step_into
 from tlw.plant.layout import N_STATES, P_F_EXT, pack
 from tlw.plant.params import PlantParams
 
@@ -374,7 +374,7 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_
                 return k, _CHECK
         resume = False
         p = pv_after if k >= k_force else pv
-        status = _step_into(y, command[k], dt, p, rtol, ta, tb, te, expo, scale, out, kbuf, tmp)
+        status = step_into(y, command[k], dt, p, rtol, ta, tb, te, expo, scale, out, kbuf, tmp)
         finite = True
         for c in range(m):
             y[c] = out[1, c]

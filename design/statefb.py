@@ -98,7 +98,7 @@ class FeedbackGains:
         return np.r_[self.state_gain, self.integral_gain]
 
 
-def _arrays(sys) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def system_arrays(sys) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (np.asarray(sys.A, float), np.asarray(sys.B, float), np.asarray(sys.C, float))
 
 
@@ -190,7 +190,7 @@ def tracking_gains(A, B, C) -> tuple[np.ndarray, float]:
 
 
 def _design_arrays(design_model: DesignModel):
-    A, B, C = _arrays(design_model.sys_d)
+    A, B, C = system_arrays(design_model.sys_d)
     if B.shape[1] != 1 or C.shape[0] != 1:
         raise DesignError(f"design model: expected one input and one output, got {B.shape[1]} "
                           f"and {C.shape[0]}")
@@ -198,7 +198,7 @@ def _design_arrays(design_model: DesignModel):
     return A, B, C, aa, ba, balance_system(aa, ba, np.hstack([C, [[0.0]]]))
 
 
-def _zeros(A, B, C) -> np.ndarray:
+def transmission_zeros(A, B, C) -> np.ndarray:
     """Finite transmission zeros: generalised eigenvalues of the balanced Rosenbrock pencil."""
     t = balance_system(A, B, C)
     n = A.shape[0]
@@ -235,8 +235,8 @@ def default_poles(design_model: DesignModel, bandwidth_rad_s: float = 30.0, *,
     sample time Ts."""
     if not (math.isfinite(bandwidth_rad_s) and bandwidth_rad_s > 0):
         raise DesignError(f"bandwidth_rad_s: expected a positive bandwidth, got {bandwidth_rad_s}")
-    A, B, C = _arrays(design_model.sys_d)
-    ol, zs = np.linalg.eigvals(A), _zeros(A, B, C)
+    A, B, C = system_arrays(design_model.sys_d)
+    ol, zs = np.linalg.eigvals(A), transmission_zeros(A, B, C)
     near = near_cancelled(ol, zs)
     keep = np.array([zs[np.argmin(np.abs(zs - p))] for p in ol[near]], complex)
     keep = keep[np.abs(keep) < 1.0]
@@ -255,7 +255,7 @@ def place_gains(design_model: DesignModel, poles: Sequence[complex]) -> Feedback
     return FeedbackGains(k[:-1], float(k[-1]), p, "place")
 
 
-def _is_physical(design_model: DesignModel) -> bool:
+def is_physical_model(design_model: DesignModel) -> bool:
     n = np.asarray(design_model.sys_d.A).shape[0]
     return (n == _N_PHYSICAL[design_model.params.valve.spool_model]
             and not design_model.source.startswith("model file"))
@@ -275,7 +275,7 @@ def default_measured(design_model: DesignModel) -> tuple[str, ...]:
     close the pressure integrator through the pressure gains, and the loop stays stable for
     any damping (checked by :func:`held_piston_radius`).
     """
-    return MEASURED if _is_physical(design_model) else MEASURED[:1]
+    return MEASURED if is_physical_model(design_model) else MEASURED[:1]
 
 
 def bryson_weights(design_model: DesignModel) -> tuple[np.ndarray, float]:
@@ -285,7 +285,7 @@ def bryson_weights(design_model: DesignModel) -> tuple[np.ndarray, float]:
     A, B, C, aa, _, _ = _design_arrays(design_model)
     n = A.shape[0]
     q = np.zeros((n + 1, n + 1))
-    if _is_physical(design_model):
+    if is_physical_model(design_model):
         q[:4, :4] = np.diag([1 / BRYSON["stroke_m"] ** 2, 1 / BRYSON["rate_m_per_s"] ** 2,
                              1 / BRYSON["pressure_Pa"] ** 2, 1 / BRYSON["pressure_Pa"] ** 2])
     else:
@@ -366,10 +366,10 @@ def kalman_gain(A, C, Qw, Rv) -> tuple[np.ndarray, np.ndarray]:
 def _measurement_rows(design_model: DesignModel, measured: tuple[str, ...]) -> tuple[np.ndarray, list[int]]:
     if measured not in (MEASURED[:1], MEASURED):
         raise DesignError(f"measured: expected {MEASURED[:1]} or {MEASURED}, got {measured}")
-    A, _, C = _arrays(design_model.sys_d)
+    A, _, C = system_arrays(design_model.sys_d)
     if measured == MEASURED[:1]:
         return C, [0]
-    if not _is_physical(design_model):
+    if not is_physical_model(design_model):
         raise DesignError(f"measured pressures need a model with the plant's states; "
                           f"{design_model.source} has {A.shape[0]} states of unknown meaning")
     rows = np.zeros((3, A.shape[0]))
@@ -391,11 +391,11 @@ class KalmanObserver(LinearObserver):
     def __init__(self, design_model: DesignModel, *, measured=("stroke_m",),
                  input_noise_V: float = 0.1) -> None:
         self.measured = tuple(measured)
-        A, B, _ = _arrays(design_model.sys_d)
+        A, B, _ = system_arrays(design_model.sys_d)
         C, self.channels = _measurement_rows(design_model, self.measured)
         ts = design_model.sample_time_s
         qw = input_noise_V ** 2 * B @ B.T
-        if _is_physical(design_model):
+        if is_physical_model(design_model):
             sd = [0.0, DEFAULT_PROCESS_NOISE["stroke_rate_m_per_s"], DEFAULT_PROCESS_NOISE["pressure_1_Pa"],
                   DEFAULT_PROCESS_NOISE["pressure_2_Pa"]]
             qw[:4, :4] += np.diag(np.square(sd)) * ts / 1e-3
@@ -467,7 +467,7 @@ class StateFeedback(Controller):
                 raise DesignError(f"{key}: expected one of {list(allowed)}, got {value!r}")
         if method == "lqr" and poles is not None:
             raise DesignError("poles: given with method='lqr'; expected method='place'")
-        if observer == "ukf" and not _is_physical(design_model):
+        if observer == "ukf" and not is_physical_model(design_model):
             raise DesignError(f"observer='ukf': needs a model with the plant's states; "
                               f"{design_model.source} has others")
         self.design_model, self.method, self.reference = design_model, method, reference
@@ -486,7 +486,7 @@ class StateFeedback(Controller):
         if self.integral_gain_scale != 1.0:
             self.gains = replace(self.gains, integral_gain=self.integral_gain_scale
                                              * self.gains.integral_gain)
-        self.A, self.B, self.C = _arrays(design_model.sys_d)
+        self.A, self.B, self.C = system_arrays(design_model.sys_d)
         self.N_x, self.N_u = tracking_gains(self.A, self.B, self.C)
         t = balance_system(self.A, self.B, self.C)
         p0 = default_poles(design_model, reference_bandwidth_rad_s, integrator=False)
@@ -789,7 +789,7 @@ def _physical_plant(dm: DesignModel, *, mass_factor: float = 1.0,
     """The continuous design model with outputs (stroke, p1, p2), its moving mass scaled by
     ``mass_factor`` (the rate row over the factor) and ``damping_per_s`` [1/s] added to the
     rate's damping."""
-    if not _is_physical(dm) or dm.sys_c is None:
+    if not is_physical_model(dm) or dm.sys_c is None:
         raise DesignError(f"expected a model with the plant's states (stroke, rate, p1, p2), got "
                           f"{dm.source}")
     a = np.array(dm.sys_c.A, float)
@@ -891,7 +891,7 @@ def margin_tuned(design_model: DesignModel, method: str = "place", *,
                                  measured=measured, **settings)
     else:
         raise DesignError(f"method: expected one of ['lqr', 'place'], got {method!r}")
-    factors = LOAD_MASS_FACTORS if _is_physical(design_model) and design_model.sys_c is not None else ()
+    factors = LOAD_MASS_FACTORS if is_physical_model(design_model) and design_model.sys_c is not None else ()
     cases = [(1.0, reserve)] + [(f, targets) for f in factors]
     best = None
     for v in values:

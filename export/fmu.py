@@ -42,7 +42,7 @@ import numpy as np
 from tlw.export.provenance import Provenance
 from tlw.plant.atomic import OutputPathError, atomic_write, check_output_path
 from tlw.plant.errors import TlwError
-from tlw.plant.layout import _ENCODINGS, _FIELDS, N_PARAMS, pack
+from tlw.plant.layout import PARAMETER_ENCODINGS, PARAMETER_FIELDS, N_PARAMS, pack
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams, load_params, params_to_dict
 from tlw.plant.simulate import DEFAULT_RTOL
@@ -94,7 +94,7 @@ _DIMENSIONLESS = ("spool_damping_ratio",)
 
 
 def _unit_of(key: str) -> str | None:
-    if key in _DIMENSIONLESS or key in _ENCODINGS:
+    if key in _DIMENSIONLESS or key in PARAMETER_ENCODINGS:
         return None
     for suffix, unit, _ in _UNITS:
         if key.endswith(suffix):
@@ -152,7 +152,7 @@ _SECTION_DESCRIPTIONS = {
                                                      "the piston (eqs 27-28)",
     ("valve", "leakage_resistance_Pa_s_per_m3"): "laminar leakage resistance of a closed valve edge",
 }
-_FIELDS_INDEX = {name: i for i, (name, _, _) in enumerate(_FIELDS)}
+_FIELDS_INDEX = {name: i for i, (name, _, _) in enumerate(PARAMETER_FIELDS)}
 _ENUM_TYPES = {"capacity_model": "tlw.CapacityModel", "spool_model": "tlw.SpoolModel"}
 _ENUM_ITEM_TEXT = {"constant": "the paper's constant capacities", "stroke": "from dead volume and stroke",
                    "none": "opening follows the command at once", "first": "first-order lag",
@@ -205,7 +205,7 @@ def fmu_variables(params: PlantParams) -> list[FmuVariable]:
                     "relative tolerance of the bs23 integrator (absolute: rtol times each "
                     "state's scale); the host's tolerance is not used", DEFAULT_RTOL),
     ]
-    for i, (name, section, key) in enumerate(_FIELDS):
+    for i, (name, section, key) in enumerate(PARAMETER_FIELDS):
         if name == "F_EXT":
             continue
         text = _SECTION_DESCRIPTIONS.get((section, key), _DESCRIPTIONS.get(key))
@@ -247,7 +247,7 @@ def _model_description(variables: list[FmuVariable], guid: str, provenance: Prov
     lines += ['  </UnitDefinitions>', '  <TypeDefinitions>']
     for key, type_name in _ENUM_TYPES.items():
         lines.append(f'    <SimpleType name="{type_name}"><Enumeration>')
-        for item, value in _ENCODINGS[key].items():
+        for item, value in PARAMETER_ENCODINGS[key].items():
             lines.append(f'      <Item name="{item}" value="{int(value)}" '
                          f'description={quoteattr(_ENUM_ITEM_TEXT[item])}/>')
         lines.append('    </Enumeration></SimpleType>')
@@ -286,7 +286,7 @@ def _layout_header() -> str:
              "#ifndef TLW_PLANT_LAYOUT_H", "#define TLW_PLANT_LAYOUT_H", "",
              f"#define N_PARAMS {N_PARAMS}"]
     lines += [f"#define P_{name} {i}  /* [{section}] {key} */"
-              for i, (name, section, key) in enumerate(_FIELDS)]
+              for i, (name, section, key) in enumerate(PARAMETER_FIELDS)]
     lines += ["", "#endif", ""]
     return "\n".join(lines)
 
@@ -294,7 +294,7 @@ def _layout_header() -> str:
 def _config_header(variables: list[FmuVariable], p: np.ndarray, guid: str,
                    provenance: Provenance) -> str:
     start = {v.name: v.start for v in variables}
-    enum_slots = {v.value_reference: len(_ENCODINGS[v.name.split(".")[1]]) - 1
+    enum_slots = {v.value_reference: len(PARAMETER_ENCODINGS[v.name.split(".")[1]]) - 1
                   for v in variables if v.type == "Enumeration"}
     lines = [provenance.c_comment().rstrip(),
              "/* Value references, start values and GUID of this export (generated). */",
@@ -311,7 +311,7 @@ def _config_header(variables: list[FmuVariable], p: np.ndarray, guid: str,
               f"#define INITIAL_STROKE_START {_num(start['initial_stroke_m'])}",
               f"#define RTOL_START {_num(start['integrator_rtol'])}", "",
               "static const double PARAM_START[N_PARAMS] = {"]
-    lines += [f"    {_num(x)},  /* P_{_FIELDS[i][0]} */" for i, x in enumerate(p)]
+    lines += [f"    {_num(x)},  /* P_{PARAMETER_FIELDS[i][0]} */" for i, x in enumerate(p)]
     lines += ["};", "static const int SLOT_IS_ENUM[N_PARAMS] = {"
               + ", ".join("1" if i in enum_slots else "0" for i in range(N_PARAMS)) + "};",
               "static const int SLOT_ENUM_MAX[N_PARAMS] = {"

@@ -67,7 +67,7 @@ class IdentificationWarning(UserWarning):
 
 
 # ---------------------------------------------------------------------------- helpers
-def _as_siso(experiments, who: str) -> list[Experiment]:
+def siso_experiments(experiments, who: str) -> list[Experiment]:
     if isinstance(experiments, Experiment):
         exps = [experiments]
     elif isinstance(experiments, (list, tuple)):
@@ -88,7 +88,7 @@ def _as_siso(experiments, who: str) -> list[Experiment]:
 _int = integer_setting
 
 
-def _lagged(x: np.ndarray, lags: Sequence[int]) -> np.ndarray:
+def lagged_columns(x: np.ndarray, lags: Sequence[int]) -> np.ndarray:
     """(n, len(lags)) matrix whose column j is x delayed by lags[j] samples (zeros before)."""
     out = np.zeros((x.size, len(lags)))
     for j, k in enumerate(lags):
@@ -125,7 +125,7 @@ def stabilise(f: np.ndarray) -> np.ndarray:
     return np.real(np.poly(z))[1:]
 
 
-def _qr(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def thin_qr(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Thin QR of a tall matrix by classical Gram-Schmidt applied twice ("twice is enough",
     Giraud et al. 2005), a loop over the few columns only. LAPACK's blocked, threaded QR and
     SVD are slower and erratic for these (n, <= 20) matrices on a loaded machine."""
@@ -149,7 +149,7 @@ def _ls(phi: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Least squares through the QR of the column-scaled regressors (rank deficiency tolerated)."""
     scale = np.linalg.norm(phi, axis=0)
     scale[scale == 0] = 1.0
-    q, r = _qr(phi / scale)
+    q, r = thin_qr(phi / scale)
     return np.linalg.lstsq(r, q.T @ target, rcond=1e-13)[0] / scale
 
 
@@ -158,7 +158,7 @@ def _arx_step(pairs, nb: int, nf: int, nk: int) -> tuple[np.ndarray, np.ndarray]
     lag = max(nf, nk + nb - 1)
     rows, targets = [], []
     for j, (u, y) in enumerate(pairs):
-        cols = [-_lagged(y, range(1, nf + 1)), _lagged(u, range(nk, nk + nb))]
+        cols = [-lagged_columns(y, range(1, nf + 1)), lagged_columns(u, range(nk, nk + nb))]
         const = np.zeros((y.size, len(pairs)))
         const[:, j] = 1.0
         rows.append(np.hstack(cols + [const])[lag:])
@@ -178,7 +178,7 @@ def steiglitz_mcbride(experiments, nb: int, nf: int, nk: int = 1, *, n_iteration
     output each); ``n_iterations`` at most, stopping when the coefficients change by less
     than ``tol``.
     """
-    exps = _as_siso(experiments, "Steiglitz-McBride")
+    exps = siso_experiments(experiments, "Steiglitz-McBride")
     pairs = [(e.u[:, 0], e.y[:, 0]) for e in exps]
     arx = _arx_step(pairs, nb, nf, nk)
     b, f = arx
@@ -315,13 +315,13 @@ class OutputError:
         n_exp = len(self._data)
         for j, ((u, y, _), c) in enumerate(zip(self._data, cs)):
             yhat, den = self._simulate(theta, u, c)
-            cols = [_lagged(lfilter([1.0], den, u), range(nk, nk + nb)),
-                    -_lagged(lfilter([1.0], den, yhat), range(1, nf + 1))]
+            cols = [lagged_columns(lfilter([1.0], den, u), range(nk, nk + nb)),
+                    -lagged_columns(lfilter([1.0], den, yhat), range(1, nf + 1))]
             ic = np.zeros((u.size, self._n_ic * n_exp))
             if self._n_ic:
                 impulse = np.zeros(u.size)
                 impulse[0] = 1.0
-                ic[:, j * self._n_ic:(j + 1) * self._n_ic] = _lagged(lfilter([1.0], den, impulse),
+                ic[:, j * self._n_ic:(j + 1) * self._n_ic] = lagged_columns(lfilter([1.0], den, impulse),
                                                                       range(self._n_ic))
             blocks.append(-np.hstack(cols + [ic])[self._discard:])
         return np.vstack(blocks)
@@ -335,7 +335,7 @@ class OutputError:
             yhat, den = self._simulate(theta, u, np.zeros(0))
             impulse = np.zeros(u.size)
             impulse[0] = 1.0
-            basis = _lagged(lfilter([1.0], den, impulse), range(self._n_ic))
+            basis = lagged_columns(lfilter([1.0], den, impulse), range(self._n_ic))
             cs.append(_ls(basis, y - yhat))
         return np.concatenate(cs)
 
@@ -343,7 +343,7 @@ class OutputError:
         """Least-squares B(q) for the fixed denominator F(q)."""
         nb, _, nk = self._orders
         den = np.concatenate([[1.0], f])
-        phi = np.vstack([_lagged(lfilter([1.0], den, u), range(nk, nk + nb)) for u, _, _ in self._data])
+        phi = np.vstack([lagged_columns(lfilter([1.0], den, u), range(nk, nk + nb)) for u, _, _ in self._data])
         return _ls(phi, np.concatenate([y for _, y, _ in self._data]))
 
     def _starts(self, exps, n_starts):
@@ -368,7 +368,7 @@ class OutputError:
         """Estimate from ``experiments``, one experiment or a list of them (one input, one
         output each)."""
         nb, nf, nk, lag, discard, n_starts, tol = self._settings()
-        exps = _as_siso(experiments, "OutputError")
+        exps = siso_experiments(experiments, "OutputError")
         self._orders = (nb, nf, nk)
         self._n_model = nb + nf
         self._n_ic = lag if self.initial == "estimate" else 0

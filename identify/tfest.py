@@ -55,10 +55,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter, tf2ss
 
-from tlw.identify.experiment import IdentificationError
+from tlw.identify.experiment import IdentificationError, integer_setting
 from tlw.identify.models import LinearModel
-from tlw.identify.oe import (IdentificationWarning, _as_siso, _int, _lagged, _qr, steiglitz_mcbride,
-                             subspace_denominator)
+from tlw.identify.oe import (IdentificationWarning, lagged_columns, siso_experiments, steiglitz_mcbride,
+                             subspace_denominator, thin_qr)
 
 __all__ = ["TransferFunctionEstimator", "zoh_filter"]
 
@@ -332,7 +332,7 @@ class TransferFunctionEstimator:
         self.tolerance = tolerance
 
     def _settings(self):
-        n, m = _int("n_poles", self.n_poles, 0), _int("n_zeros", self.n_zeros, 0)
+        n, m = integer_setting("n_poles", self.n_poles, 0), integer_setting("n_zeros", self.n_zeros, 0)
         if not isinstance(self.integrator, (bool, np.bool_)):
             raise IdentificationError(f"integrator: expected True or False, got {self.integrator!r}")
         r = int(bool(self.integrator))
@@ -344,7 +344,7 @@ class TransferFunctionEstimator:
             raise IdentificationError(f"input_delay_s: expected a delay >= 0 s, got {self.input_delay_s!r}")
         if self.method not in _METHODS:
             raise IdentificationError(f"method: expected one of {list(_METHODS)}, got {self.method!r}")
-        iters = _int("max_iterations", self.max_iterations, 1)
+        iters = integer_setting("max_iterations", self.max_iterations, 1)
         tol = float(self.tolerance)
         if not (math.isfinite(tol) and 0 < tol < 1):
             raise IdentificationError(f"tolerance: expected a number in (0, 1), got {self.tolerance!r}")
@@ -366,9 +366,9 @@ class TransferFunctionEstimator:
         out = []
         for u, y, scale in self._data:
             e = y - lfilter(bq, aq, u)
-            basis = _lagged(h[:y.size], range(n_ic))
+            basis = lagged_columns(h[:y.size], range(n_ic))
             if np.all(np.isfinite(e)) and np.all(np.isfinite(basis)):
-                q, rr = _qr(basis)
+                q, rr = thin_qr(basis)
                 q = q[:, np.abs(np.diag(rr)) > 1e-12 * np.abs(np.diag(rr)).max()]
                 e = e - q @ (q.T @ e)
             if not np.all(np.isfinite(e)) or np.max(np.abs(e)) > _BLOWUP * scale:
@@ -391,7 +391,7 @@ class TransferFunctionEstimator:
         """Estimate from ``experiments``, one experiment or a list of them (one input, one
         output each)."""
         n, m, r, delay, iters, tol = self._settings()
-        exps = _as_siso(experiments, "TransferFunctionEstimator")
+        exps = siso_experiments(experiments, "TransferFunctionEstimator")
         dt = exps[0].dt_s
         n_total_samples = sum(e.n_samples for e in exps)
         p = n + m + 1

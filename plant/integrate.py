@@ -202,7 +202,7 @@ def _step_one(y, u, dt, p, rtol, a, b, e, expo, scale, out, cmd):
 
 
 @njit(cache=True)
-def _step_into(y, u, dt, p, rtol, a, b, e, expo, scale, out, k, tmp):
+def step_into(y, u, dt, p, rtol, a, b, e, expo, scale, out, k, tmp):
     """:func:`_step_one` without allocating: ``k`` (stages, N_STATES) and ``tmp`` (N_STATES,)
     are the caller's scratch, and ``out[1]`` is the working state. The same operations in the
     same order as :func:`_integrate_one` on one sample interval without spanning (so the same
@@ -256,16 +256,16 @@ def _step_into(y, u, dt, p, rtol, a, b, e, expo, scale, out, k, tmp):
 def make_stepper(method="bs23"):
     """A function ``step(y, u, dt, p, rtol) -> (y_next, status)`` that advances the plant by one
     sample interval with the command held: the closed-loop runner's plant step (about 10 us;
-    :func:`_step_into`, which allocates nothing but the returned state), with the Runge-Kutta
+    :func:`step_into`, which allocates nothing but the returned state), with the Runge-Kutta
     pair ``method`` ("bs23" or "dp45")."""
     a, b, e, expo, _ = _method(method)
-    announce_first_build(_step_into, "the plant's sample step", 20)
+    announce_first_build(step_into, "the plant's sample step", 20)
     out = np.empty((2, N_STATES))
     k = np.empty((b.shape[0], N_STATES))
     tmp = np.empty(N_STATES)
 
     def step(y, u, dt, p, rtol):
-        status = _step_into(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e,
+        status = step_into(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e,
                             expo, STATE_SCALE, out, k, tmp)
         return out[1].copy(), status
     return step

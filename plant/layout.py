@@ -23,7 +23,7 @@ S, V, P1, P2, XS, XSD = range(N_STATES)
 SPOOL_MODELS = {"none": 0.0, "first": 1.0, "second": 2.0}
 CAPACITY_MODELS = {"constant": 0.0, "stroke": 1.0}
 
-_FIELDS = (
+PARAMETER_FIELDS = (
     # geometry
     ("L_AC", "geometry", "l_ac_m"), ("L_BC", "geometry", "l_bc_m"), ("L_CD", "geometry", "l_cd_m"),
     ("TAU", "geometry", "tau_rad"), ("S_MIN", "geometry", "stroke_min_m"),
@@ -58,18 +58,18 @@ _FIELDS = (
     ("P_SUPPLY", "supply", "supply_pressure_Pa"), ("P_TANK", "supply", "tank_pressure_Pa"),
     ("P_ATM", "supply", "atmospheric_pressure_Pa"),
 )
-N_PARAMS = len(_FIELDS)
-for _i, (_name, _, _) in enumerate(_FIELDS):
+N_PARAMS = len(PARAMETER_FIELDS)
+for _i, (_name, _, _) in enumerate(PARAMETER_FIELDS):
     globals()["P_" + _name] = _i
-__all__ += ["P_" + name for name, _, _ in _FIELDS]
+__all__ += ["P_" + name for name, _, _ in PARAMETER_FIELDS]
 
-_ENCODINGS = {"capacity_model": CAPACITY_MODELS, "spool_model": SPOOL_MODELS}
+PARAMETER_ENCODINGS = {"capacity_model": CAPACITY_MODELS, "spool_model": SPOOL_MODELS}
 
 
 def pack(params: PlantParams) -> np.ndarray:
     """The parameter vector of one variant ``params``, shape (N_PARAMS,), in SI units."""
     out = np.empty(N_PARAMS)
-    for i, (_, section, key) in enumerate(_FIELDS):
+    for i, (_, section, key) in enumerate(PARAMETER_FIELDS):
         value = getattr(getattr(params, section), key)
-        out[i] = _ENCODINGS[key][value] if key in _ENCODINGS else value
+        out[i] = PARAMETER_ENCODINGS[key][value] if key in PARAMETER_ENCODINGS else value
     return out

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import StandDataError
-from .units import _suffix_expectation, _suffix_unit
+from .units import suffix_expectation, suffix_unit
 
 __all__: list[str] = []     # internal to tlw.plant.standdata
 
@@ -52,8 +52,8 @@ def _check_names(names: list[str], place: str) -> tuple[str, ...]:
             raise StandDataError(f"{place} column {name!r}: duplicated column name (columns "
                                  f"{first[name] + 1} and {j + 1})")
         first[name] = j
-        if _suffix_unit(name) is None:
-            raise StandDataError(f"{place} column {name!r}: {_suffix_expectation()}, "
+        if suffix_unit(name) is None:
+            raise StandDataError(f"{place} column {name!r}: {suffix_expectation()}, "
                                  f"got {name!r}")
     if "time_s" not in first:
         got = ", ".join(repr(n) for n in names) or "no columns"

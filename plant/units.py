@@ -86,13 +86,13 @@ def column_unit(name: str) -> str:
     >>> column_unit("pressure_1_Pa"), column_unit("rod_velocity_m_per_s")
     ('Pa', 'm/s')
     """
-    unit = _suffix_unit(name)
+    unit = suffix_unit(name)
     if unit is None:
-        raise StandDataError(f"column {name!r}: {_suffix_expectation()}, got {name!r}")
+        raise StandDataError(f"column {name!r}: {suffix_expectation()}, got {name!r}")
     return unit
 
 
-def _suffix_unit(name: str) -> str | None:
+def suffix_unit(name: str) -> str | None:
     if not isinstance(name, str) or not _NAME.fullmatch(name):
         return None
     for suffix in _SUFFIXES_LONGEST_FIRST:
@@ -101,7 +101,7 @@ def _suffix_unit(name: str) -> str | None:
     return None
 
 
-def _suffix_expectation() -> str:
+def suffix_expectation() -> str:
     listed = ", ".join("_" + s for s in UNIT_SUFFIXES)
     return f"expected a name of letters, digits and '_' ending in a unit suffix ({listed})"
 
@@ -305,9 +305,9 @@ class ColumnMapping:
 
 
 def _check_target(target: str, unit: str, where: str) -> None:
-    wanted = _suffix_unit(target)
+    wanted = suffix_unit(target)
     if wanted is None:
-        raise StandDataError(f"{where}: tlw column {target!r}: {_suffix_expectation()}")
+        raise StandDataError(f"{where}: tlw column {target!r}: {suffix_expectation()}")
     if unit not in UNITS:
         raise StandDataError(f"{where}: unknown unit {unit!r} (known: {_unit_list()})")
     si = UNITS[unit][0]

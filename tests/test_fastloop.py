@@ -20,7 +20,7 @@ from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sequence import default_sequence
 from tlw.design.statefb import StateFeedback
-from tlw.plant.integrate import METHODS, STATE_SCALE, _step_into, _step_one, make_stepper
+from tlw.plant.integrate import METHODS, STATE_SCALE, step_into, _step_one, make_stepper
 from tlw.plant.layout import N_STATES, pack
 from tlw.plant.operating import steady_state
 from tlw.plant.params import load_params
@@ -298,7 +298,7 @@ def test_fuzzy_variants(params, model, kwargs):
 
 def test_allocation_free_plant_step_is_bit_identical(params):
     # The whole plant trajectory under a +-2 V PRBS (2 s, 1 kHz, 5 ms clocks) through
-    # _step_one and through _step_into (the kernel of make_stepper and of the compiled loop):
+    # _step_one and through step_into (the kernel of make_stepper and of the compiled loop):
     # the same operations in the same order, so exactly the same bits, also with dp45.
     u = np.asarray(prbs(2.0, 1000.0, 2.0, clock_period_s=5e-3, seed=1).command_V)
     pv = pack(params)
@@ -313,7 +313,7 @@ def test_allocation_free_plant_step_is_bit_identical(params):
         for uk in u[:-1]:
             assert _step_one(y_old, uk, 1e-3, pv, 1e-7, a, b, e, expo, STATE_SCALE, out, cmd) == 0
             y_old = out[1].copy()
-            assert _step_into(y_new, uk, 1e-3, pv, 1e-7, a, b, e, expo, STATE_SCALE, out2, k,
+            assert step_into(y_new, uk, 1e-3, pv, 1e-7, a, b, e, expo, STATE_SCALE, out2, k,
                               tmp) == 0
             np.testing.assert_array_equal(out2[0], y_new)     # out[0]: the start, as before
             y_new = out2[1].copy()
