@@ -60,6 +60,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .params import Geometry
+from .validate import finite_array
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -211,22 +212,9 @@ def stroke_limits(geometry: Geometry) -> tuple[float, float]:
     return abs(geometry.l_ac_m - geometry.l_bc_m), geometry.l_ac_m + geometry.l_bc_m
 
 
-def _finite(name: str, value) -> np.ndarray:
-    """``value`` as a float array; raise ParameterError naming the first non-finite entry."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name}: expected a real number or array, got {value!r}") from None
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        where = "" if arr.ndim == 0 else f" at index {np.argwhere(bad)[0].tolist()}"
-        raise ParameterError(f"{name}: expected finite values, got {arr[bad][0]!r}{where}")
-    return arr
-
-
 def _checked_stroke(geometry: Geometry, stroke_m) -> np.ndarray:
     lo, hi = stroke_limits(geometry)
-    s = _finite("stroke_m", stroke_m)
+    s = finite_array("stroke_m", stroke_m)
     bad = ~((s > lo) & (s < hi))
     if bad.any():
         where = "" if s.ndim == 0 else f" at index {np.argwhere(bad)[0].tolist()}"
@@ -323,8 +311,8 @@ def solve_kinematics(geometry: Geometry, stroke_m, stroke_rate_m_per_s=0.0,
     ([2.7203, 3.7859], [0.4891, 0.4855])
     """
     s = _checked_stroke(geometry, stroke_m)
-    sd = _finite("stroke_rate_m_per_s", stroke_rate_m_per_s)
-    sdd = _finite("stroke_accel_m_per_s2", stroke_accel_m_per_s2)
+    sd = finite_array("stroke_rate_m_per_s", stroke_rate_m_per_s)
+    sdd = finite_array("stroke_accel_m_per_s2", stroke_accel_m_per_s2)
     try:
         s, sd, sdd = np.broadcast_arrays(s, sd, sdd)
     except ValueError:
