@@ -1,0 +1,888 @@
+"""The constrained MPC (:class:`tlw.design.mpc.MPC`, ``solver="active-set"``) as dependency-free
+C99 for the stand's target, its QP solver included.
+
+The translation is of the compiled online path, line by line: ``_mpc_step`` of
+:mod:`tlw.design.fastloop` (observer correction, move profile, offset-free target, the QP's
+bounds, the exact unconstrained shortcut, the fallbacks -- the next input of the last plan,
+then the LQ input clipped to the limits -- and the observer prediction) and
+:func:`tlw.design.mpc_qp.solve_dual_active_set` (Goldfarb & Idnani's dual active-set method
+with its Cholesky update and its iteration bound), the same expressions in the same order. The
+matrices are those ``_mpc_arrays`` packs -- the unconstrained gain, the constraint rows, the
+linear cost's map, the stroke predictions, ``P^-1``, the scaled normals, ``P^-1 N'`` and the
+Gram matrix ``N P^-1 N'`` -- written as fixed-size ``static const`` arrays, ``P^-1``, the normals
+and ``P^-1 N'`` transposed: the solver's products then run over all rows at once (a dot
+product summed term by term is a chain of dependent additions; many rows side by side are
+not), each row still summed in its own order, so the results are bit-identical; the scan
+for the most violated row covers only the rows whose bound can be finite (fixed by the
+design), the per-step test ``b_j > -inf`` kept. Only the product ``-P^-1 q``, which numba
+hands to BLAS, may sum in another order (about 1e-16 relative).
+
+The generated pair ``<name>.h`` / ``<name>.c`` needs only ``<math.h>``: no heap (the state and
+the solver's workspace are one struct, so one translation unit serves any number of axes),
+every helper ``static``. ``<name>_step`` takes the reference and the measurements [m, Pa] and
+returns the command [V] after the dead-zone inverse and the command limit, as
+:meth:`tlw.design.base.Controller.step`; the last step's status, fallback, active-set
+iterations and active set (the dense solver's numbering: ``j < M`` row ``j`` at its lower bound,
+``j >= M`` row ``j - M`` at its upper one) have accessors. A non-finite reference or stroke,
+which the Python controller refuses with an error, leaves the state unchanged and returns 0 V
+(the valve centred) with status ``<NAME>_STATUS_BAD_INPUT``.
+
+``precision="float"`` writes every array and all arithmetic in ``float`` (the interface stays
+``double``; the operating stroke, which the deviations are taken from, stays double); the
+solver's tolerances become :data:`FLOAT_TOLERANCES`. Its command error against the double
+translation is :data:`FLOAT_ERROR` (see there).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from tlw.design.base import DesignError
+from tlw.design.fastloop import _mpc_arrays
+from tlw.design.mpc import MPC
+from tlw.export.provenance import Provenance
+from tlw.plant.atomic import atomic_write_group
+
+__all__ = ["MPCExportError", "PRECISIONS", "DOUBLE_TOLERANCES", "FLOAT_TOLERANCES", "FLOAT_ERROR",
+           "write_mpc_c"]
+
+PRECISIONS = ("double", "float")
+#: The dual active-set method's tolerances (violation [sqrt of the cost], step direction,
+#: curvature): the double ones are the Python solver's; the float ones are set above float's
+#: rounding of the scaled rows (the stroke rows' bounds are 1e5-1e6 um), chosen, not tuned:
+#: the float variant's error (FLOAT_ERROR) is measured with them.
+DOUBLE_TOLERANCES = {"violation": 1e-10, "direction": 1e-14, "curvature": 1e-10}
+FLOAT_TOLERANCES = {"violation": 1e-3, "direction": 1e-6, "curvature": 1e-6}
+#: The float variant against the double one, measured on the catalogue MPC (1 ms, horizon 20)
+#: over the four 10 s scenarios of tests/test_c_export_mpc.py: on the recorded inputs its
+#: commands drift by up to 2.7 V (0.15-0.8 V within 2 s: the observer's rounding accumulates
+#: in float), yet in the closed loop the feedback corrects it and the stroke stays within
+#: 86 um of the double run (5 um on the 10 mm step; IAE within 1 %). Bounds with reserve.
+FLOAT_ERROR = {"replay_command_V": 3.0, "closed_loop_stroke_m": 1e-4}
+
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")
+
+
+class MPCExportError(DesignError):
+    """An MPC configuration (or an export setting) without a C translation: one line, says why."""
+
+
+def _check(controller, name: str, precision: str, provenance) -> None:
+    if type(controller) is not MPC:
+        raise MPCExportError(f"controller: expected a tlw.design.mpc.MPC (exact class), got "
+                             f"{type(controller).__name__}")
+    if controller.solver != "active-set":
+        raise MPCExportError(f"controller: the C translation has the dense dual active-set "
+                             f"solver only; expected solver='active-set', got "
+                             f"{controller.solver!r}")
+    if any(k in vars(controller) for k in ("step", "_step")):
+        raise MPCExportError("controller: its step is overridden on the instance; expected the "
+                             "MPC's own law")
+    if not isinstance(name, str) or not _IDENTIFIER.match(name):
+        raise MPCExportError(f"name: expected a C identifier (a letter, then letters, digits or "
+                             f"'_', at most 63), got {name!r}")
+    if precision not in PRECISIONS:
+        raise MPCExportError(f"precision: expected one of {list(PRECISIONS)}, got {precision!r}")
+    if not isinstance(provenance, Provenance):
+        raise MPCExportError(f"provenance: expected a tlw.export.provenance.Provenance, got "
+                             f"{type(provenance).__name__}")
+
+
+# ------------------------------------------------------------------------------- the arrays
+def _spec(ctl: MPC) -> dict:
+    """Dimensions, flags, scalars and matrices of the controller's packed law (at its reset
+    state: only the constants of ``_mpc_arrays`` are read)."""
+    fp, ip, _cs, mats, vecs = _mpc_arrays(ctl)
+    n, nz, nh, m, n_y = (int(v) for v in ip[:5])
+    rate, stroke, k_out, integral, dist, shortcut, max_iter, profile = (int(v) for v in ip[5:13])
+    kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am = mats
+    c, b, bd, gain, m_r, m_d, k_lq, scale, l0, u0, q0 = vecs[:11]
+    l0, u0 = l0.copy(), u0.copy()
+    # the entries each step overwrites, as _build leaves them
+    l0[:nh], u0[:nh] = -fp[2], fp[2]
+    if rate:
+        l0[nh], u0[nh] = -fp[3], fp[3]
+    if stroke:
+        l0[k_out:k_out + n_y] = -np.inf
+        u0[k_out + n_y:k_out + 2 * n_y] = np.inf
+    q0 = q0.copy()
+    q0[:nh] = 0.0
+    # The one-sided rows whose bound can be finite (the solver's b_j > -inf): the constant
+    # bounds as _build leaves them, the input and rate rows always, the stroke rows where
+    # their limit is finite. The solver still tests b_j each step; it scans only these.
+    lo_fin, hi_fin = np.isfinite(l0), np.isfinite(u0)
+    lo_fin[:nh] = hi_fin[:nh] = True
+    if rate:
+        lo_fin[nh] = hi_fin[nh] = True
+    if stroke:
+        lo_fin[k_out:k_out + n_y] = math.isfinite(fp[4])
+        hi_fin[k_out + n_y:k_out + 2 * n_y] = math.isfinite(fp[5])
+    finite_rows = np.flatnonzero(np.concatenate([lo_fin, hi_fin]))
+    y_op = ctl.operating_stroke_m
+    return {"n": n, "nz": nz, "nh": nh, "nv": p_inv.shape[0], "m": m, "n_y": n_y,
+            "rate": rate, "stroke": stroke, "k_out": k_out, "integral": integral, "dist": dist,
+            "shortcut": shortcut, "max_iter": max_iter, "profile": profile,
+            "cd": fp[0], "ts": fp[1], "ilim": fp[2], "rlim": fp[3], "s_lo": fp[4], "s_hi": fp[5],
+            "vmax": fp[6], "amax": fp[7], "dz_width": fp[8], "dz_threshold": fp[9],
+            "unit": fp[10], "cmd_limit": fp[11],
+            "y_op": None if y_op is None else float(y_op),
+            # P^-1, the normals and P^-1 N' transposed: the products then run over many rows
+            # at once, each row's dot product still summed in its own order (bit-identical)
+            "mats": {"KFULL_T": kfull_t, "A_UT": a_ut, "F2": f2, "PHI_YT": phi_yt,
+                     "P_INV_T": p_inv.T, "NORMALS_FT": normals[finite_rows].T, "HN_T": hn.T,
+                     "GRAM": gram, "AM": am},
+            "finite_rows": finite_rows,
+            "vecs": {"C": c, "B": b, "BD": bd, "GAIN": gain, "M_R": m_r, "M_D": m_d,
+                     "K_LQ": k_lq, "SCALE": scale, "L0": l0, "U0": u0, "Q0": q0}}
+
+
+def _num(v: float, single: bool) -> str:
+    v = float(v)
+    if math.isnan(v):
+        raise MPCExportError("controller: a NaN in its packed arrays; expected finite numbers")
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    if single:
+        text = f"{np.float32(v).item():.9g}"
+        return text + ("f" if any(ch in text for ch in ".e") else ".0f")
+    text = repr(v)
+    return text if any(ch in text for ch in ".e") else text + ".0"
+
+
+def _array(name: str, a: np.ndarray, single: bool) -> str:
+    a = np.asarray(a, float)
+    if a.size == 0:
+        return ""
+    dims = "".join(f"[{d}]" for d in a.shape)
+    if a.ndim == 1:
+        body = _rows(a, single)
+    else:
+        body = ",\n".join("    {" + _rows(row, single).strip() + "}" for row in a)
+        body = body + "\n"
+    return f"static const real {name}{dims} = {{\n{body}}};\n"
+
+
+def _rows(vec: np.ndarray, single: bool, per_line: int = 6) -> str:
+    items = [_num(v, single) for v in vec]
+    return "".join("    " + ", ".join(items[i:i + per_line]) + (",\n" if i + per_line < len(items)
+                                                                 else "\n")
+                   for i in range(0, len(items), per_line))
+
+
+# -------------------------------------------------------------------------------- the header
+_HEADER = """\
+#ifndef {G}_H
+#define {G}_H
+
+/* Linear MPC of the stroke from the valve command, with its QP solver (dense dual active set).
+   {q_size}
+   The state and the solver's workspace are one struct: no heap, one per axis. */
+
+#define {U}_N {n}
+#define {U}_NZ {nz}
+#define {U}_NH {nh}          /* horizon [samples] */
+#define {U}_NV {nv}          /* QP variables (inputs, stroke slack) */
+#define {U}_M {m}            /* QP rows: l <= A v <= u */
+#define {U}_NY {n_y_arr}            /* stroke predictions (at least 1 for the array) */
+
+/* <name>_last_status */
+#define {U}_STATUS_UNCONSTRAINED 0   /* the unconstrained minimiser meets every row */
+#define {U}_STATUS_SOLVED 1
+#define {U}_STATUS_INFEASIBLE 2      /* "primal infeasible" */
+#define {U}_STATUS_MAX_ITER 3        /* "maximum iterations reached" */
+#define {U}_STATUS_BAD_INPUT 4       /* a non-finite reference or stroke: state unchanged, 0 V */
+/* <name>_last_fallback */
+#define {U}_FALLBACK_NONE 0
+#define {U}_FALLBACK_SHIFTED_PLAN 1
+#define {U}_FALLBACK_CLIPPED_LQ 2
+
+typedef {real} {name}_real;
+
+typedef struct {{
+    /* controller state */
+    {name}_real x[{U}_N];        /* x^_k|k-1 (balanced coordinates, deviations) */
+    {name}_real d;                /* disturbance estimate */
+    {name}_real xi;               /* integral of the tracking error [m s] */
+    {name}_real u_prev;           /* last input [V], before the dead-zone inverse */
+    double y_op;                  /* operating stroke [m] */
+    int y_op_set;
+    int profile_set;
+    {name}_real profile_m;        /* move profile: stroke deviation [m], speed [m/s] */
+    {name}_real profile_m_per_s;
+    int has_plan;
+    int plan_age;
+    {name}_real plan[{U}_NH];     /* the last good plan [V] */
+    /* the QP */
+    {name}_real lb[{U}_M];
+    {name}_real ub[{U}_M];
+    {name}_real q[{U}_NV];
+    {name}_real x_out[{U}_NV];    /* the last solution (deviations from the target input) */
+    /* the last step */
+    int last_status;
+    int last_fallback;
+    int last_iterations;
+    int n_active;
+    int active_sorted[{U}_NV + 1];
+    /* workspace */
+    {name}_real z0[{U}_NZ];
+    {name}_real du[{U}_NH];
+    {name}_real ax[{U}_M];
+    {name}_real free_y[{U}_NY];
+    {name}_real xn[{U}_N];
+    {name}_real b[2 * {U}_M];
+    {name}_real slack[2 * {U}_M];
+    unsigned char is_active[2 * {U}_M];
+    int active[{U}_NV + 1];
+    {name}_real mult[{U}_NV + 1];
+    {name}_real chol[{U}_NV + 1][{U}_NV + 1];
+    {name}_real rhs[{U}_NV + 1];
+    {name}_real r[{U}_NV + 1];
+}} {name}_state;
+
+extern const char {name}_provenance[];
+
+/* Set the state to the controller's reset (call once before the first step). */
+void {name}_init({name}_state* s);
+/* Back to the initial state: estimate, disturbance, integral, plan, move profile{op_note}. */
+void {name}_reset({name}_state* s);
+/* One sample: the command [V] (dead-zone inverse and command limit applied). */
+double {name}_step({name}_state* s, double reference_m, double stroke_m,
+                   double pressure_1_Pa, double pressure_2_Pa);
+/* The last step's solver status ({U}_STATUS_*) and fallback ({U}_FALLBACK_*). */
+int {name}_last_status(const {name}_state* s);
+int {name}_last_fallback(const {name}_state* s);
+/* Iterations of the dual active-set method in the last step (0: unconstrained). */
+int {name}_last_iterations(const {name}_state* s);
+/* The last step's active set, ascending: j < {U}_M row j at its lower bound, j >= {U}_M
+   row j - {U}_M at its upper bound. Writes at most max indices; returns how many there are. */
+int {name}_active_set(const {name}_state* s, int* out, int max);
+/* The last step's QP input before the dead-zone inverse [V]. */
+double {name}_last_input_V(const {name}_state* s);
+/* sizeof({name}_state), for a caller that allocates it by size (ctypes, a scripting host). */
+int {name}_state_bytes(void);
+
+#endif
+"""
+
+
+# -------------------------------------------------------------------------------- the source
+def _source(sp: dict, name: str, single: bool) -> str:
+    U = name.upper()
+    tol = FLOAT_TOLERANCES if single else DOUBLE_TOLERANCES
+    f = (lambda v: _num(v, single))
+    fn = {"sqrt": "sqrtf" if single else "sqrt", "fabs": "fabsf" if single else "fabs",
+          "copysign": "copysignf" if single else "copysign"}
+    n_y = sp["n_y"]
+    out = [f"#include \"{name}.h\"\n#include <math.h>\n\n",
+           f"typedef {name}_real real;\n\n",
+           f"#define N {U}_N\n#define NZ {U}_NZ\n#define NH {U}_NH\n#define NV {U}_NV\n"
+           f"#define M {U}_M\n#define M2 (2 * {U}_M)\n#define NY {n_y}\n"
+           f"#define K_OUT {sp['k_out']}\n"
+           f"#define MAX_ITER {sp['max_iter']}\n\n"]
+    unused = {"PHI_YT": not sp["stroke"], "KFULL_T": not sp["shortcut"],
+              "A_UT": not sp["shortcut"]}
+    for key, a in sp["mats"].items():
+        if a.size and not unused.get(key, False):
+            out.append(_array(key, a, single))
+    for key, a in sp["vecs"].items():
+        if a.size:
+            out.append(_array(key, a, single))
+    rows = [str(int(j)) for j in sp["finite_rows"]]
+    lines = [", ".join(rows[i:i + 16]) for i in range(0, len(rows), 16)]
+    out.append(f"#define NF {len(rows)}\n"
+               "/* the rows of NORMALS_FT: the one-sided rows whose bound can be finite */\n"
+               "static const int FROW[NF] = {\n    " + ",\n    ".join(lines) + "\n};\n")
+    scalars = {"CD": sp["cd"], "TS": sp["ts"], "ILIM": sp["ilim"], "RLIM": sp["rlim"],
+               "VMAX": sp["vmax"], "AMAX": sp["amax"], "DZ_WIDTH": sp["dz_width"],
+               "DZ_THRESHOLD": sp["dz_threshold"], "UNIT": sp["unit"], "CMD_LIMIT": sp["cmd_limit"],
+               "TOL_VIOLATION": tol["violation"], "TOL_DIRECTION": tol["direction"],
+               "TOL_CURVATURE": tol["curvature"]}
+    unused = {"RLIM": not sp["rate"], "VMAX": not sp["profile"], "AMAX": not sp["profile"],
+              "UNIT": not sp["stroke"]}
+    for key, v in scalars.items():
+        if not unused.get(key, False):
+            out.append(f"static const real {key} = {f(v)};\n")
+    # the stroke limits and the operating point stay double (deviations of a 2 m stroke)
+    out.append(f"static const double S_LO = {_num(sp['s_lo'], False)};\n"
+               f"static const double S_HI = {_num(sp['s_hi'], False)};\n")
+    if sp["y_op"] is not None:
+        out.append(f"static const double Y_OP = {_num(sp['y_op'], False)};\n")
+    out.append("\n")
+    out.append(_C_HELPERS.replace("SQRT", fn["sqrt"]).replace("FABS", fn["fabs"])
+               .replace("COPYSIGN", fn["copysign"]))
+    out.append(_solver_c(fn))
+    out.append(_step_c(sp, name, fn, f))
+    out.append(_api_c(sp, name))
+    return "".join(out)
+
+
+_C_HELPERS = """\
+/* min(max(u, lo), hi) with Python's semantics (a NaN u passes through) */
+static real clip(real u, real lo, real hi)
+{
+    if (lo > u) {
+        u = lo;
+    }
+    if (hi < u) {
+        u = hi;
+    }
+    return u;
+}
+
+static double clip_d(double u, double lo, double hi)
+{
+    if (lo > u) {
+        u = lo;
+    }
+    if (hi < u) {
+        u = hi;
+    }
+    return u;
+}
+
+/* the inverse of the amplifier's dead zone (width 0: none) */
+static real dead_zone(real u, real width, real threshold)
+{
+    if (width <= 0) {
+        return u;
+    }
+    if (FABS(u) >= threshold) {
+        return u + COPYSIGN(width, u);
+    }
+    return u * (1 + width / threshold);
+}
+
+/* Extend the Cholesky factor of GRAM[A, A] by the row and column of p; returns the new
+   diagonal element squared (<= 0: p depends on the active constraints). */
+static real chol_append(real chol[][NV + 1], const int* active, int n_act, int p)
+{
+    int i, k;
+    real acc, d2;
+    for (i = 0; i < n_act; ++i) {
+        acc = GRAM[active[i]][p];
+        for (k = 0; k < i; ++k) {
+            acc -= chol[i][k] * chol[n_act][k];
+        }
+        chol[n_act][i] = acc / chol[i][i];
+    }
+    d2 = GRAM[p][p];
+    for (k = 0; k < n_act; ++k) {
+        d2 -= chol[n_act][k] * chol[n_act][k];
+    }
+    if (d2 > 0) {
+        chol[n_act][n_act] = SQRT(d2);
+    }
+    return d2;
+}
+
+/* out = M^-1 rhs with M = L L' (forward then back substitution) */
+static void chol_solve(real chol[][NV + 1], int n_act, const real* rhs, real* out)
+{
+    int i, k;
+    real acc;
+    for (i = 0; i < n_act; ++i) {
+        acc = rhs[i];
+        for (k = 0; k < i; ++k) {
+            acc -= chol[i][k] * out[k];
+        }
+        out[i] = acc / chol[i][i];
+    }
+    for (i = n_act - 1; i >= 0; --i) {
+        acc = out[i];
+        for (k = i + 1; k < n_act; ++k) {
+            acc -= chol[k][i] * out[k];
+        }
+        out[i] = acc / chol[i][i];
+    }
+}
+
+"""
+
+
+def _solver_c(fn) -> str:
+    return """\
+/* Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983) for n_j' v >= b_j,
+   n = [A; -A] (scaled), b = [l; -u] (scaled): tlw.design.mpc_qp.solve_dual_active_set.
+   Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the solution in x_out, the
+   working set in s->active[0 .. *n_active). */
+static int solve_dual_active_set(STATE* s, const real* q, const real* lower,
+                                 const real* upper, real* x_out, int* n_active,
+                                 int* iterations)
+{
+    real* b = s->b;
+    unsigned char* is_active = s->is_active;
+    int* active = s->active;
+    real* mult = s->mult;
+    real* rhs = s->rhs;
+    real* r = s->r;
+    real* slack = s->slack;
+    real x[NV], dz[NV];
+    int n_act = 0, it = 0;
+    int i, j, k, p, drop;
+    real acc, sj, worst, sp_, zn, t1, t2, t;
+    const real tol = TOL_VIOLATION;
+    for (j = 0; j < M2; ++j) {
+        b[j] = (j < M ? lower[j] : -upper[j - M]) * SCALE[j];
+        is_active[j] = 0;
+    }
+    /* x = -(P^-1 q) */
+    for (k = 0; k < NV; ++k) {
+        x[k] = 0;
+    }
+    for (i = 0; i < NV; ++i) {
+        acc = q[i];
+        for (k = 0; k < NV; ++k) {
+            x[k] += P_INV_T[i][k] * acc;
+        }
+    }
+    for (k = 0; k < NV; ++k) {
+        x[k] = -x[k];
+    }
+    for (i = 0; i < NV + 1; ++i) {
+        for (k = 0; k < NV + 1; ++k) {
+            s->chol[i][k] = 0;
+        }
+    }
+#define FINISH(code) do { for (k = 0; k < NV; ++k) { x_out[k] = x[k]; } \\
+        *n_active = n_act; *iterations = it; return (code); } while (0)
+    for (;;) {
+        /* the most violated inactive row with a finite bound: slack_j = n_j' x - b_j */
+        for (i = 0; i < NF; ++i) {
+            slack[i] = -b[FROW[i]];
+        }
+        for (k = 0; k < NV; ++k) {
+            acc = x[k];
+            for (i = 0; i < NF; ++i) {
+                slack[i] += NORMALS_FT[k][i] * acc;
+            }
+        }
+        p = -1;
+        worst = -tol;
+        for (i = 0; i < NF; ++i) {
+            j = FROW[i];
+            if (is_active[j] || !(b[j] > -INFINITY)) {
+                continue;
+            }
+            sj = slack[i];
+            if (sj < worst) {
+                worst = sj;
+                p = j;
+            }
+        }
+        if (p < 0) {
+            break;
+        }
+        if (n_act > NV) {       /* more active rows than variables: dependent */
+            FINISH(1);
+        }
+        sp_ = worst;
+        mult[n_act] = 0;
+        for (;;) {
+            it += 1;
+            if (it > MAX_ITER) {
+                FINISH(2);
+            }
+            /* dual direction r = M^-1 N_A' P^-1 n_p; z = P^-1 (n_p - N_A r), z' n_p = zn */
+            for (i = 0; i < n_act; ++i) {
+                rhs[i] = GRAM[active[i]][p];
+            }
+            chol_solve(s->chol, n_act, rhs, r);
+            zn = GRAM[p][p];
+            for (i = 0; i < n_act; ++i) {
+                zn -= rhs[i] * r[i];
+            }
+            t1 = INFINITY;
+            drop = -1;
+            for (i = 0; i < n_act; ++i) {
+                if (r[i] > TOL_DIRECTION && mult[i] / r[i] < t1) {
+                    t1 = mult[i] / r[i];
+                    drop = i;
+                }
+            }
+            t2 = zn > TOL_CURVATURE ? -sp_ / zn : INFINITY;
+            t = t2 < t1 ? t2 : t1;
+            if (t == INFINITY) {
+                FINISH(1);
+            }
+            for (i = 0; i < n_act; ++i) {
+                mult[i] -= t * r[i];
+            }
+            mult[n_act] += t;
+            if (t2 < INFINITY) {        /* primal step along z = P^-1 (n_p - N_A r) */
+                for (k = 0; k < NV; ++k) {
+                    dz[k] = HN_T[p][k];
+                }
+                for (i = 0; i < n_act; ++i) {
+                    const real* h = HN_T[active[i]];
+                    acc = r[i];
+                    for (k = 0; k < NV; ++k) {
+                        dz[k] -= h[k] * acc;
+                    }
+                }
+                for (k = 0; k < NV; ++k) {
+                    x[k] += t * dz[k];
+                }
+                sp_ += t * zn;
+            }
+            if (t == t2) {              /* full step: p joins the active set */
+                if (chol_append(s->chol, active, n_act, p) <= 0) {
+                    FINISH(1);
+                }
+                active[n_act] = p;
+                is_active[p] = 1;
+                n_act += 1;
+                break;
+            }
+            /* partial step: the constraint `drop` leaves the active set; refactor */
+            is_active[active[drop]] = 0;
+            for (i = drop; i < n_act - 1; ++i) {
+                active[i] = active[i + 1];
+                mult[i] = mult[i + 1];
+            }
+            mult[n_act - 1] = mult[n_act];
+            n_act -= 1;
+            for (i = 0; i < n_act; ++i) {
+                chol_append(s->chol, active, i, active[i]);
+            }
+        }
+    }
+    FINISH(0);
+#undef FINISH
+}
+
+"""
+
+
+def _step_c(sp: dict, name: str, fn, f) -> str:
+    """``_mpc_step`` of :mod:`tlw.design.fastloop`, with the configuration's branches chosen
+    here (the flags are constants of the design)."""
+    c = []
+    a = c.append
+    a(f"double {name}_step({name}_state* s, double reference_m, double stroke_m,\n"
+      f"                   double pressure_1_Pa, double pressure_2_Pa)\n{{\n")
+    a("    real* z0 = s->z0;\n    real* lb = s->lb;\n    real* ub = s->ub;\n"
+      "    real innov, acc, r, v, us, goal, lo, hi, u, ydev;\n"
+      "    real sv[N + 1];\n    int i, j, status, code, fallback, n_act = 0, iterations = 0;\n"
+      "    double goal_d, lo_d, hi_d;\n")
+    if sp["profile"]:
+        a("    real pos, vel, e, dv, v_stop, v_want;\n")
+    if sp["stroke"] or sp["shortcut"]:
+        pass
+    a("    (void)pressure_1_Pa;\n    (void)pressure_2_Pa;\n")
+    a("    if (!(isfinite(stroke_m) && isfinite(reference_m))) {\n"
+      f"        s->last_status = {name.upper()}_STATUS_BAD_INPUT;\n"
+      f"        s->last_fallback = {name.upper()}_FALLBACK_NONE;\n"
+      "        s->last_iterations = 0;\n        s->n_active = 0;\n        return 0.0;\n    }\n")
+    a("    if (!s->y_op_set) {\n        s->y_op = stroke_m;\n        s->y_op_set = 1;\n    }\n")
+    a("    ydev = (real)(stroke_m - s->y_op);\n")
+    a("    /* 1. observer correction */\n    acc = 0;\n"
+      "    for (i = 0; i < N; ++i) {\n        acc += C[i] * s->x[i];\n    }\n"
+      "    innov = ydev - (acc + CD * s->d);\n"
+      "    for (i = 0; i < N; ++i) {\n        s->x[i] = s->x[i] + GAIN[i] * innov;\n    }\n")
+    if sp["dist"]:
+        a("    s->d += GAIN[N] * innov;\n")
+    a("    /* 2. target: the reference clipped to the stroke limits, through the move profile */\n"
+      "    lo_d = S_LO - s->y_op;\n    hi_d = S_HI - s->y_op;\n"
+      "    goal_d = clip_d(reference_m - s->y_op, lo_d, hi_d);\n"
+      "    lo = (real)lo_d;\n    hi = (real)hi_d;\n    goal = (real)goal_d;\n")
+    if not sp["profile"]:
+        a("    r = goal;\n    v = 0;\n")
+    else:
+        a(f"""\
+    if (!s->profile_set) {{
+        s->profile_set = 1;
+        s->profile_m = ydev;
+        s->profile_m_per_s = 0;
+    }}
+    pos = s->profile_m;
+    vel = s->profile_m_per_s;
+    e = goal - pos;
+    dv = AMAX * TS;
+    v_stop = {f(0.5)} * ({fn['sqrt']}(dv * dv + {f(8.0)} * AMAX * {fn['fabs']}(e)) - dv);
+    v_want = {fn['copysign']}(v_stop < VMAX ? v_stop : VMAX, e);
+    vel += clip(v_want - vel, -dv, dv);
+    pos += vel * TS;
+    if ({fn['fabs']}(vel) <= dv
+        && ((goal - pos) * e <= 0 || {fn['fabs']}(goal - pos) <= dv * TS)) {{
+        pos = goal;
+        vel = 0;
+    }}
+    s->profile_m = pos;
+    s->profile_m_per_s = vel;
+    r = pos;
+    v = vel;
+""")
+    a("    (void)v;\n    (void)lo;\n    (void)hi;\n")
+    a("    for (i = 0; i < N + 1; ++i) {\n        sv[i] = M_R[i] * r + M_D[i] * s->d;\n    }\n"
+      "    us = sv[N];\n"
+      "    for (i = 0; i < N; ++i) {\n        z0[i] = s->x[i] - sv[i];\n    }\n"
+      "    z0[N] = s->u_prev - us;\n")
+    if sp["integral"]:
+        a("    z0[N + 1] = s->xi;\n")
+    a("    /* 3. QP: bounds, the unconstrained minimiser if feasible, else the dual active "
+      "set */\n    for (i = 0; i < NH; ++i) {\n        lb[i] = -ILIM - us;\n"
+      "        ub[i] = ILIM - us;\n    }\n")
+    if sp["rate"]:
+        a("    {\n        real up = s->u_prev - us;\n        lb[NH] = up - RLIM;\n"
+          "        ub[NH] = up + RLIM;\n    }\n")
+    if sp["stroke"]:
+        a("""\
+    for (j = 0; j < NY; ++j) {
+        s->free_y[j] = 0;
+    }
+    for (i = 0; i < NZ; ++i) {
+        real zi = z0[i];
+        for (j = 0; j < NY; ++j) {
+            s->free_y[j] += PHI_YT[i][j] * zi;
+        }
+    }
+    for (j = 0; j < NY; ++j) {
+        s->free_y[j] = (r + s->free_y[j]) / UNIT;
+    }
+    for (j = 0; j < NY; ++j) {
+        lb[K_OUT + j] = lo / UNIT - s->free_y[j];
+        ub[K_OUT + NY + j] = hi / UNIT - s->free_y[j];
+    }
+""")
+    a("    status = -1;\n")
+    if sp["shortcut"]:
+        a("""\
+    {
+        int feasible = 1;
+        for (j = 0; j < NH; ++j) {
+            s->du[j] = 0;
+        }
+        for (i = 0; i < NZ; ++i) {
+            real zi = z0[i];
+            for (j = 0; j < NH; ++j) {
+                s->du[j] += KFULL_T[i][j] * zi;
+            }
+        }
+        for (j = 0; j < M; ++j) {
+            s->ax[j] = 0;
+        }
+        for (i = 0; i < NH; ++i) {
+            real dui = s->du[i];
+            for (j = 0; j < M; ++j) {
+                s->ax[j] += A_UT[i][j] * dui;
+            }
+        }
+        for (j = 0; j < M; ++j) {
+            if (!(s->ax[j] >= lb[j] && s->ax[j] <= ub[j])) {
+                feasible = 0;
+                break;
+            }
+        }
+        if (feasible) {
+            status = 0;
+            for (i = 0; i < NH; ++i) {
+                s->plan[i] = s->du[i] + us;
+            }
+        }
+    }
+""")
+    a("""\
+    if (status < 0) {
+        for (j = 0; j < NH; ++j) {
+            acc = 0;
+            for (i = 0; i < NZ; ++i) {
+                acc += F2[j][i] * z0[i];
+            }
+            s->q[j] = acc;
+        }
+        code = solve_dual_active_set(s, s->q, lb, ub, s->x_out, &n_act, &iterations);
+        if (code == 0) {
+            status = 1;
+            for (i = 0; i < NH; ++i) {
+                s->plan[i] = s->x_out[i] + us;
+            }
+        } else {
+            status = 1 + code;
+        }
+    }
+    fallback = 0;
+    if (status <= 1) {
+        s->has_plan = 1;
+        s->plan_age = 0;
+        u = s->plan[0];
+    } else if (s->has_plan && s->plan_age + 1 < NH) {
+        s->plan_age += 1;
+        fallback = 1;
+        u = s->plan[s->plan_age];
+    } else {
+        fallback = 2;
+        acc = 0;
+        for (i = 0; i < NZ; ++i) {
+            acc += K_LQ[i] * z0[i];
+        }
+        u = us + acc;
+""")
+    if sp["rate"]:
+        a("        u = clip(u, s->u_prev - RLIM, s->u_prev + RLIM);\n")
+    a("""\
+        u = clip(u, -ILIM, ILIM);
+    }
+    /* 4. observer prediction, integral */
+    for (i = 0; i < N; ++i) {
+        acc = 0;
+        for (j = 0; j < N; ++j) {
+            acc += AM[i][j] * s->x[j];
+        }
+        s->xn[i] = acc + B[i] * u + BD[i] * s->d;
+    }
+    for (i = 0; i < N; ++i) {
+        s->x[i] = s->xn[i];
+    }
+""")
+    if sp["integral"]:
+        a(f"    if ({fn['fabs']}(u) < ILIM * (1 - {f(1e-6)})) {{\n"
+          "        s->xi -= TS * (ydev - r);\n    }\n")
+    a("""\
+    s->u_prev = u;
+    /* the step's record: status, fallback, iterations, the active set in ascending order */
+    s->last_status = status;
+    s->last_fallback = fallback;
+    s->last_iterations = iterations;
+    s->n_active = n_act;
+    for (i = 0; i < n_act; ++i) {
+        int a_i = s->active[i];
+        for (j = i; j > 0 && s->active_sorted[j - 1] > a_i; --j) {
+            s->active_sorted[j] = s->active_sorted[j - 1];
+        }
+        s->active_sorted[j] = a_i;
+    }
+    return (double)clip(dead_zone(u, DZ_WIDTH, DZ_THRESHOLD), -CMD_LIMIT, CMD_LIMIT);
+}
+
+""")
+    return "".join(c)
+
+
+def _api_c(sp: dict, name: str) -> str:
+    y_op = ("    s->y_op = Y_OP;\n    s->y_op_set = 1;\n" if sp["y_op"] is not None
+            else "    s->y_op = 0.0;\n    s->y_op_set = 0;           /* the first measurement */\n")
+    return f"""\
+void {name}_reset({name}_state* s)
+{{
+    int i;
+    for (i = 0; i < N; ++i) {{
+        s->x[i] = 0;
+    }}
+    s->d = 0;
+    s->xi = 0;
+    s->u_prev = 0;
+{y_op}    s->profile_set = 0;
+    s->profile_m = 0;
+    s->profile_m_per_s = 0;
+    s->has_plan = 0;
+    s->plan_age = 0;
+    for (i = 0; i < NH; ++i) {{
+        s->plan[i] = 0;
+    }}
+    for (i = 0; i < M; ++i) {{
+        s->lb[i] = L0[i];
+        s->ub[i] = U0[i];
+    }}
+    for (i = 0; i < NV; ++i) {{
+        s->q[i] = Q0[i];
+        s->x_out[i] = 0;
+    }}
+    s->last_status = {name.upper()}_STATUS_UNCONSTRAINED;
+    s->last_fallback = {name.upper()}_FALLBACK_NONE;
+    s->last_iterations = 0;
+    s->n_active = 0;
+}}
+
+void {name}_init({name}_state* s)
+{{
+    {name}_reset(s);
+}}
+
+int {name}_last_status(const {name}_state* s)
+{{
+    return s->last_status;
+}}
+
+int {name}_last_fallback(const {name}_state* s)
+{{
+    return s->last_fallback;
+}}
+
+int {name}_last_iterations(const {name}_state* s)
+{{
+    return s->last_iterations;
+}}
+
+int {name}_active_set(const {name}_state* s, int* out, int max)
+{{
+    int i;
+    for (i = 0; i < s->n_active && i < max; ++i) {{
+        out[i] = s->active_sorted[i];
+    }}
+    return s->n_active;
+}}
+
+double {name}_last_input_V(const {name}_state* s)
+{{
+    return (double)s->u_prev;
+}}
+
+int {name}_state_bytes(void)
+{{
+    return (int)sizeof({name}_state);
+}}
+"""
+
+
+# --------------------------------------------------------------------------------- the writer
+def write_mpc_c(controller: MPC, out_dir, *, name: str, provenance: Provenance,
+                precision: str = "double", force: bool = False) -> list[Path]:
+    """Write ``<name>.h`` and ``<name>.c``: the MPC's online law and its QP solver in C99.
+
+    Parameters
+    ----------
+    controller : MPC
+        With ``solver="active-set"`` (exact class); read, not changed.
+    out_dir : str or path-like
+        An existing directory.
+    name : str
+        The C prefix of every exported symbol and the files' stem.
+    provenance : Provenance
+        Written as the files' first comment and as ``<name>_provenance``.
+    precision : {"double", "float"}
+        The arithmetic and the arrays' type (see the module docstring).
+    force : bool
+        Replace existing files.
+
+    Returns
+    -------
+    list of Path
+        The header and the source.
+
+    Raises
+    ------
+    MPCExportError
+        An unsupported controller or setting (a :class:`DesignError`).
+    OutputExistsError, OutputPathError
+        From :func:`tlw.plant.atomic.atomic_write_group` (nothing is written).
+    """
+    _check(controller, name, precision, provenance)
+    sp = _spec(controller)
+    single = precision == "float"
+    U = name.upper()
+    q_size = (f"QP: {sp['nv']} variables, {sp['m']} rows; horizon {sp['nh']}; sample time "
+              f"{float(sp['ts'])!r} s; arithmetic {precision}.")
+    op_note = ("" if sp["y_op"] is not None
+               else " (the operating stroke: the next first measurement)")
+    header = provenance.c_comment() + _HEADER.format(
+        G=U, U=U, name=name, n=sp["n"], nz=sp["nz"], nh=sp["nh"], nv=sp["nv"], m=sp["m"],
+        n_y_arr=max(sp["n_y"], 1), real="float" if single else "double", q_size=q_size,
+        op_note=op_note)
+    source = (provenance.c_comment() + provenance.c_constant(name)
+              + _source(sp, name, single).replace("STATE*", f"{name}_state*"))
+    out = Path(out_dir)
+    return atomic_write_group({out / f"{name}.h": header, out / f"{name}.c": source}, force=force)
