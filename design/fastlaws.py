@@ -35,7 +35,7 @@ _AW = {"back-calculation": 0, "clamping": 1, None: 2}
 
 # --------------------------------------------------------------------- Python's min/max
 @njit(cache=True, inline="always")
-def _clip(u, lo, hi):
+def python_clip(u, lo, hi):
     """min(max(u, lo), hi) with Python's semantics (a NaN u passes through)."""
     if lo > u:
         u = lo
@@ -45,7 +45,7 @@ def _clip(u, lo, hi):
 
 
 @njit(cache=True, inline="always")
-def _dead_zone(u, width, threshold):
+def dead_zone_inverse(u, width, threshold):
     """:class:`tlw.design.base.DeadZoneCompensation` (width 0: none)."""
     if width <= 0.0:
         return u
@@ -59,7 +59,7 @@ def _dead_zone(u, width, threshold):
 #     dz threshold, has dead zone (1/0).  ip: anti-windup code.
 # cs: integral, derivative, yd_old, yd_old set (1/0), pending command, pending set (1/0).
 @njit(cache=True)
-def _pid_step(fp, ip, cs, r, y):
+def pid_step(fp, ip, cs, r, y):
     kp, ki, b, c, ad, bd, ff, limit, h, tt = (fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6],
                                              fp[7], fp[8], fp[9])
     dz_w, dz_t, has_dz = fp[10], fp[11], fp[12]
@@ -81,8 +81,8 @@ def _pid_step(fp, ip, cs, r, y):
         cs[0] = w0 - (p + cs[1] + ff)
         cs[5] = 0.0
     v = p + cs[0] + cs[1] + ff
-    w = _dead_zone(v, dz_w, dz_t) if has_dz != 0.0 else v
-    u = _clip(w, -limit, limit)
+    w = dead_zone_inverse(v, dz_w, dz_t) if has_dz != 0.0 else v
+    u = python_clip(w, -limit, limit)
     if ki > 0.0:
         aw = ip[0]
         if aw == 0:
@@ -119,7 +119,7 @@ def pid_write_back(ctl: PID, cs: np.ndarray) -> None:
 #     K_0 (n), N_x (n); then k_i, N_u, Ts, v_max, limit, dz width, dz threshold.
 # cs: operating point (3), prior (n), estimate (n), reference-model state (n), x_i, u applied.
 @njit(cache=True)
-def _sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
+def sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
     n, ny, model, aw = ip[0], ip[1], ip[2], ip[3]
     o_ak = 0
     o_bk = o_ak + n * n
@@ -161,7 +161,7 @@ def _sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
         acc = 0.0
         for i in range(n):
             acc += -fp[o_k0 + i] * (cs[c_xm + i] - fp[o_nx + i] * r)
-        um = _clip(acc + nu * r, -v_max, v_max)
+        um = python_clip(acc + nu * r, -v_max, v_max)
         acc = 0.0
         for i in range(n):
             acc += fp[o_k + i] * (cs[c_x + i] - cs[c_xm + i])
@@ -183,7 +183,7 @@ def _sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
             acc += -fp[o_k + i] * (cs[c_x + i] - fp[o_nx + i] * r)
         v = acc + nu * r - ki * cs[c_xi]
         error = r - y
-    v_eff = _clip(v, -v_max, v_max)
+    v_eff = python_clip(v, -v_max, v_max)
     if not (aw != 0 and abs(v) > v_max):
         cs[c_xi] += ts * error
     # Kalman prediction with the command the linear model receives.
@@ -192,7 +192,7 @@ def _sf_step(fp, ip, cs, wk, ref, z0, z1, z2):
         for j in range(n):
             acc += fp[o_ak + i * n + j] * cs[c_x + j]
         cs[c_pr + i] = acc + fp[o_bk + i] * v_eff
-    u = _clip(_dead_zone(v_eff, dz_w, dz_t), -limit, limit)
+    u = python_clip(dead_zone_inverse(v_eff, dz_w, dz_t), -limit, limit)
     cs[c_xi + 1] = u
     return u
 
@@ -251,7 +251,7 @@ def _matvec_sparse(vals, ptr, cols, x, out):
 # cs: operating point (3), operating point set (1/0), prior (n), estimate (n), g (ng), x_s (n),
 #     x_i.   wk: deviations (3), innovations (ny), next g (ng), x_m (n), next x_s (n).
 @njit(cache=True)
-def _db_step(fp, ip, cs, wk, ref, z0, z1, z2):
+def db_step(fp, ip, cs, wk, ref, z0, z1, z2):
     n, ny, ng, nnz = ip[0], ip[1], ip[2], ip[3]
     o_ptr = 4 + ny
     o_col = o_ptr + ng + 1
@@ -310,7 +310,7 @@ def _db_step(fp, ip, cs, wk, ref, z0, z1, z2):
     for i in range(n):
         acc += fp[o_k + i] * (cs[c_x + i] - xm[i])
     v = um - acc - ki * cs[c_xi]
-    v_eff = _clip(v, -v_max, v_max)
+    v_eff = python_clip(v, -v_max, v_max)
     if abs(v) <= v_max:                    # anti-windup: hold the integral
         acc = 0.0
         for i in range(n):
@@ -332,7 +332,7 @@ def _db_step(fp, ip, cs, wk, ref, z0, z1, z2):
         for j in range(n):
             acc += fp[o_ak + i * n + j] * cs[c_x + j]
         cs[c_pr + i] = acc + fp[o_bk + i] * v_eff
-    return _clip(_dead_zone(v_eff, dz_w, dz_t), -limit, limit)
+    return python_clip(dead_zone_inverse(v_eff, dz_w, dz_t), -limit, limit)
 
 
 def _csr(a: np.ndarray):
@@ -392,7 +392,7 @@ def _profile(a, t, d):
 
 
 @njit(cache=True)
-def _seq_step(fp, ip, cs, wk, ref, z0, z1, z2):
+def seq_step(fp, ip, cs, wk, ref, z0, z1, z2):
     """Returns (command, 1 + index of the phase entered at this sample, or 0)."""
     alpha, beta, a1, a2, u_trav, dec, t_la = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
     kv_ext, kv_ret, k_v, k_f, fine_in, trav_in = fp[7], fp[8], fp[9], fp[10], fp[11], fp[12]
@@ -449,14 +449,14 @@ def _seq_step(fp, ip, cs, wk, ref, z0, z1, z2):
         kv = kv_ext if cs[8] > 0 else kv_ret
         v_ref = cs[8] * _profile(dec, t_la, d)
         w = v_ref / kv + k_v * (v_ref - cs[4]) - k_f * cs[7]
-        u = _clip(_dead_zone(w, dz_w, dz_t), -limit, limit)
+        u = python_clip(dead_zone_inverse(w, dz_w, dz_t), -limit, limit)
     else:
         if cs[10] == 0.0:                    # the fine controller's first measurement
             csf[0], csf[1], csf[2] = z0, z1, z2
             cs[10] = 1.0
-        u = _sf_step(fpf, ipf, csf, wk, ref, z0, z1, z2)
-        u = _clip(u, -fp[21], fp[21])
-    return _clip(u, -limit, limit), enter + 1
+        u = sf_step(fpf, ipf, csf, wk, ref, z0, z1, z2)
+        u = python_clip(u, -fp[21], fp[21])
+    return python_clip(u, -limit, limit), enter + 1
 
 
 def seq_supported(ctl: SequenceController) -> bool:
@@ -511,13 +511,13 @@ def seq_write_back(ctl: SequenceController, cs: np.ndarray, codes: np.ndarray) -
 # fp: kp, ki (at the payload, fixed without a schedule), Ts, u limit, dz width, dz threshold.
 # cs: integral [V], last command.
 @njit(cache=True)
-def _gs_step(fp, cs, r, y):
+def gs_step(fp, cs, r, y):
     kp, ki, h, ulim = fp[0], fp[1], fp[2], fp[3]
     e = r - y
     u = kp * e + cs[0]
     if abs(u) < ulim or u * e < 0:
         cs[0] += ki * h * e
-    cs[1] = _dead_zone(_clip(u, -ulim, ulim), fp[4], fp[5])
+    cs[1] = dead_zone_inverse(python_clip(u, -ulim, ulim), fp[4], fp[5])
     return cs[1]
 
 
@@ -537,7 +537,7 @@ def gs_write_back(ctl: GainScheduledController, cs: np.ndarray) -> None:
 #     integral (1/0), integral gain, dz width, dz threshold.  ip: grid points - 1.
 # cs: y_prev (NaN: none), rate, integral [V].  surface: the normalised surface (g + 1, g + 1).
 @njit(cache=True)
-def _fz_step(fp, ip, cs, surface, r, y):
+def fz_step(fp, ip, cs, surface, r, y):
     h, alpha, es, rs, os, limit = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5]
     if math.isfinite(cs[0]):
         raw = -(y - cs[0]) / h
@@ -545,8 +545,8 @@ def _fz_step(fp, ip, cs, surface, r, y):
     cs[0] = y
     e = r - y
     g = ip[0]
-    x = (_clip(e / es, -1.0, 1.0) + 1.0) * 0.5 * g
-    yy = (_clip(cs[1] / rs, -1.0, 1.0) + 1.0) * 0.5 * g
+    x = (python_clip(e / es, -1.0, 1.0) + 1.0) * 0.5 * g
+    yy = (python_clip(cs[1] / rs, -1.0, 1.0) + 1.0) * 0.5 * g
     i, j = min(int(x), g - 1), min(int(yy), g - 1)
     fx, fy = x - i, yy - j
     s = surface
@@ -554,7 +554,7 @@ def _fz_step(fp, ip, cs, surface, r, y):
               + fx * ((1 - fy) * s[i + 1, j] + fy * s[i + 1, j + 1])) + cs[2]
     if fp[6] != 0.0 and (abs(u) < limit or u * e < 0):
         cs[2] += fp[7] * h * e
-    return _dead_zone(_clip(u, -limit, limit), fp[8], fp[9])
+    return dead_zone_inverse(python_clip(u, -limit, limit), fp[8], fp[9])
 
 
 def fz_arrays(ctl: FuzzyPD):

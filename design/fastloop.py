@@ -48,8 +48,8 @@ from tlw.design.base import Controller, DesignError
 from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, first_index,
                                     run_setup, stop_reason)
 from tlw.design.deadbeat import DampedDeadBeat
-from tlw.design.fastlaws import (_clip, _db_step, _dead_zone, _fz_step, _gs_step, _pid_step,
-                                 _seq_step, _sf_step, db_arrays, db_write_back, fz_arrays,
+from tlw.design.fastlaws import (python_clip, db_step, dead_zone_inverse, fz_step, gs_step, pid_step,
+                                 seq_step, sf_step, db_arrays, db_write_back, fz_arrays,
                                  fz_write_back, gs_arrays, gs_write_back, pid_arrays,
                                  pid_write_back, seq_arrays, seq_supported, seq_write_back,
                                  sf_arrays, sf_operating_point, sf_write_back)
@@ -126,7 +126,7 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
     # 2. target: the reference clipped to the stroke limits, through the move profile
     lo = s_lo - y_op
     hi = s_hi - y_op
-    goal = _clip(ref - y_op, lo, hi)
+    goal = python_clip(ref - y_op, lo, hi)
     if profile == 0:
         r, v = goal, 0.0
     else:
@@ -139,7 +139,7 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
         dv = amax * ts
         v_stop = 0.5 * (math.sqrt(dv * dv + 8.0 * amax * abs(e)) - dv)
         v_want = math.copysign(min(vmax, v_stop), e)
-        vel += _clip(v_want - vel, -dv, dv)
+        vel += python_clip(v_want - vel, -dv, dv)
         pos += vel * ts
         if abs(vel) <= dv and ((goal - pos) * e <= 0.0 or abs(goal - pos) <= dv * ts):
             pos, vel = goal, 0.0
@@ -228,8 +228,8 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
                 acc += k_lq[i] * z0[i]
             u = us + acc
             if rate != 0:
-                u = _clip(u, cs[c_up] - rlim, cs[c_up] + rlim)
-            u = _clip(u, -ilim, ilim)
+                u = python_clip(u, cs[c_up] - rlim, cs[c_up] + rlim)
+            u = python_clip(u, -ilim, ilim)
     # 4. observer prediction, integral
     for i in range(n):
         cs[c_est + i] = cs[i]
@@ -246,10 +246,10 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
     cs[c_est + 2 * n + 1] = r
     cs[c_est + 2 * n + 2] = v
     cs[c_est + 2 * n + 3] = goal
-    return _clip(_dead_zone(u, fp[8], fp[9]), -fp[11], fp[11]), status + 10 * fallback
+    return python_clip(dead_zone_inverse(u, fp[8], fp[9]), -fp[11], fp[11]), status + 10 * fallback
 
 
-def _mpc_arrays(ctl: MPC):
+def mpc_arrays(ctl: MPC):
     mdl, qp, dense = ctl.model_, ctl.qp_, ctl._dense
     n, nz, nh = mdl.a.shape[0], mdl.az.shape[0], ctl.horizon
     ml = ctl.move_limits
@@ -336,21 +336,21 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_
             measured[k, 1] = m1
             measured[k, 2] = m2
             if kind == _KIND_PID:
-                u = _pid_step(fp, ip, cs, r[k], m0)
+                u = pid_step(fp, ip, cs, r[k], m0)
             elif kind == _KIND_STATEFB:
-                u = _sf_step(fp, ip, cs, wk, r[k], m0, m1, m2)
+                u = sf_step(fp, ip, cs, wk, r[k], m0, m1, m2)
             elif kind == _KIND_MPC:
                 u, code = _mpc_step(fp, ip, cs, mats, vecs, r[k], m0)
                 codes[k] = code
             elif kind == _KIND_DEADBEAT:
-                u = _db_step(fp, ip, cs, wk, r[k], m0, m1, m2)
+                u = db_step(fp, ip, cs, wk, r[k], m0, m1, m2)
             elif kind == _KIND_SEQUENCE:
-                u, code = _seq_step(fp, ip, cs, wk, r[k], m0, m1, m2)
+                u, code = seq_step(fp, ip, cs, wk, r[k], m0, m1, m2)
                 codes[k] = code
             elif kind == _KIND_GAINSCHED:
-                u = _gs_step(fp, cs, r[k], m0)
+                u = gs_step(fp, cs, r[k], m0)
             elif kind == _KIND_FUZZY:
-                u = _fz_step(fp, ip, cs, mats[0], r[k], m0)
+                u = fz_step(fp, ip, cs, mats[0], r[k], m0)
             else:
                 # cs: the controller's sample counter, held command, pending (1/0), command
                 if cs[2] != 0.0:                  # computed by controller.step in Python
@@ -362,10 +362,10 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_
                 else:
                     return k, _LAW
             # Controller.step's saturation (idempotent after the laws' own)
-            u = _clip(u, -cmd_limit, cmd_limit)
-            u = _clip(u, -u_max, u_max)
+            u = python_clip(u, -cmd_limit, cmd_limit)
+            u = python_clip(u, -u_max, u_max)
             if q_dac != 0.0:
-                u = q_dac * _clip(np.rint(u / q_dac), -k_dac, k_dac)
+                u = q_dac * python_clip(np.rint(u / q_dac), -k_dac, k_dac)
             command[k] = u
             saturated[k] = abs(u) >= sat_level
             if k == n - 1:
@@ -532,7 +532,7 @@ def run_closed_loop_compiled(controller: Controller, params: PlantParams, scenar
     else:
         if controller._y_op is None:
             controller._y_op = float(_measure0(y, n_pos, n_p1, n_p2, q_pos, q_p)[0])
-        fp, ip, cs, mats, vecs = _mpc_arrays(controller)
+        fp, ip, cs, mats, vecs = mpc_arrays(controller)
 
     watch = bool(scenario.until_settled)
     k_step = first_index(scenario.step_time_s, dt)

@@ -7,7 +7,7 @@ bounds, the exact unconstrained shortcut, the fallbacks -- the next input of the
 then the LQ input clipped to the limits -- and the observer prediction) and
 :func:`tlw.design.mpc_qp.solve_dual_active_set` (Goldfarb & Idnani's dual active-set method
 with its Cholesky update and its iteration bound), the same expressions in the same order. The
-matrices are those ``_mpc_arrays`` packs -- the unconstrained gain, the constraint rows, the
+matrices are those ``mpc_arrays`` packs -- the unconstrained gain, the constraint rows, the
 linear cost's map, the stroke predictions, ``P^-1``, the scaled normals, ``P^-1 N'`` and the
 Gram matrix ``N P^-1 N'`` -- written as fixed-size ``static const`` arrays, ``P^-1``, the normals
 and ``P^-1 N'`` transposed: the solver's products then run over all rows at once (a dot
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from tlw.design.base import DesignError
-from tlw.design.fastloop import _mpc_arrays
+from tlw.design.fastloop import mpc_arrays
 from tlw.design.mpc import MPC
 from tlw.export.provenance import Provenance
 from tlw.plant.atomic import atomic_write_group
@@ -95,8 +95,8 @@ def _check(controller, name: str, precision: str, provenance) -> None:
 # ------------------------------------------------------------------------------- the arrays
 def _spec(ctl: MPC) -> dict:
     """Dimensions, flags, scalars and matrices of the controller's packed law (at its reset
-    state: only the constants of ``_mpc_arrays`` are read)."""
-    fp, ip, _cs, mats, vecs = _mpc_arrays(ctl)
+    state: only the constants of ``mpc_arrays`` are read)."""
+    fp, ip, _cs, mats, vecs = mpc_arrays(ctl)
     n, nz, nh, m, n_y = (int(v) for v in ip[:5])
     rate, stroke, k_out, integral, dist, shortcut, max_iter, profile = (int(v) for v in ip[5:13])
     kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am = mats
