@@ -198,7 +198,13 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         figures = {"converged": converged, "estimates": dict(model.estimates),
                    "std_errors": dict(model.std_errors) if converged else None,
                    "std_errors_if_converged": dict(model.std_errors), "warnings": list(fit.warnings_)}
+        from tlw.identify.workflow import greybox_plots
+        from tlw.plant.atomic import atomic_write_group, check_output_path
+        plots = greybox_plots(fit, records, out)
+        for path in (out, *plots):
+            check_output_path(path, force=force)
         save_model(out, model, figures=figures, force=force)
+        atomic_write_group(plots, force=force)
         if converged:
             text = _text(structure, out, figures) + "\n" + fit.summary().to_string()
         else:
@@ -207,8 +213,8 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
                     f"the model file {out} is marked unconverged and its standard errors are not valid "
                     f"(raise --max-evaluations or --starts)\n" + _text(structure, out, figures)
                     + "\n" + fit.summary().drop(columns=["std error", "relative std error %"]).to_string())
-        return {"model": str(out), "figures": figures, "files": [str(out)], "converged": converged,
-                "text": text}
+        return {"model": str(out), "figures": figures, "files": [str(out), *map(str, plots)],
+                "converged": converged, "text": text + "\n" + "plots: " + ", ".join(map(str, plots))}
     order_values = parse_order(structure, order)
     if max(order_values, default=0) > MAX_ORDER:
         raise IdentificationError(f"--order: expected orders of at most {MAX_ORDER} (a hydraulic "

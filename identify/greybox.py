@@ -112,6 +112,8 @@ class GreyBoxFit:
     converged_ : bool
     initial_values_ : dict name -> initial value [SI]
     initial_states_ : (n_records, 4) ndarray, stroke [m], rate [m/s], p1, p2 [Pa] at the start
+    start_states_ : tuple of (N_STATES,) ndarray, the whole initial state of each record (what
+        a simulation of the fitted plant starts from)
     residual_variance_ : float, s^2 of the weighted residuals (about 1 for a model that fits)
     """
 
@@ -272,8 +274,9 @@ class GreyBoxFit:
         self.correlation_ = unc.correlation[:p, :p]
         self.covariance_ = unc.covariance[:p, :p]
         self.confidence_intervals_ = {n: (float(a), float(b)) for n, (a, b) in zip(names, unc.intervals)}
-        self.initial_states_ = np.array([engine.initial_state(best.x, k)[:4]
-                                         for k in range(len(engine.sizes))])
+        starts = [engine.initial_state(best.x, k) for k in range(len(engine.sizes))]
+        self.initial_states_ = np.array([y[:4] for y in starts])
+        self.start_states_ = tuple(np.array(y, float) for y in starts)
         self.residual_variance_ = unc.residual_variance
         self.warnings_ = warnings
         self.cost_ = float(0.5 * r @ r)

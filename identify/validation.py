@@ -28,7 +28,7 @@ from tlw.identify.experiment import Experiment, IdentificationError
 from tlw.identify.models import LinearModel
 from tlw.plant.axis_labels import TIME_LABEL, axis_label, deviation_label, quantity
 
-__all__ = ["Comparison", "ResidualTest", "fit_percent", "compare", "residual_analysis",
+__all__ = ["Comparison", "ResidualTest", "fit_percent", "compare", "residual_analysis", "residual_test",
            "plot_compare", "plot_residuals"]
 
 
@@ -252,8 +252,34 @@ def residual_analysis(model: LinearModel, exp: Experiment, max_lag: int = 25,
         raise IdentificationError(f"max_lag: expected an integer in 1 .. {n // 2 - 1}, got {max_lag!r}")
     if not 0 < confidence < 1:
         raise IdentificationError(f"confidence: expected a probability in (0, 1), got {confidence!r}")
+    return residual_test((exp.y - model.predict(exp, 1))[:, 0], exp, max_lag, confidence)
+
+
+def residual_test(e, exp: Experiment, max_lag: int = 25, confidence: float = 0.99) -> ResidualTest:
+    """The whiteness and input-independence tests of :func:`residual_analysis` on given
+    residuals ``e`` (n,) of the output of ``exp`` (e.g. a grey-box model's simulation errors,
+    which are coloured by construction: there the input independence is the test that counts).
+
+    Parameters
+    ----------
+    e : array_like, shape (n,)
+        Residuals, in the output's unit.
+    exp : Experiment
+        The data they belong to (its inputs are correlated with them).
+    max_lag : int
+        Largest lag M [samples], >= 1 and below n / 2.
+    confidence : float
+        In (0, 1), as in :func:`residual_analysis`.
+    """
+    n = exp.n_samples
+    e = np.asarray(e, float).reshape(-1)
+    if e.size != n:
+        raise IdentificationError(f"e: expected {n} residuals, got {e.size}")
+    if isinstance(max_lag, bool) or not isinstance(max_lag, (int, np.integer)) or not 1 <= max_lag < n // 2:
+        raise IdentificationError(f"max_lag: expected an integer in 1 .. {n // 2 - 1}, got {max_lag!r}")
+    if not 0 < confidence < 1:
+        raise IdentificationError(f"confidence: expected a probability in (0, 1), got {confidence!r}")
     m = int(max_lag)
-    e = (exp.y - model.predict(exp, 1))[:, 0]
     ec = e - e.mean()
     r0 = float(ec @ ec) / n
     if r0 == 0:

@@ -23,7 +23,7 @@ from tlw.plant.params import PlantParams
 
 from .experiment import Experiment, IdentificationError
 
-__all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order"]
+__all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order", "greybox_plots"]
 
 # structure -> (order fields, default order)
 STRUCTURES = {
@@ -320,6 +320,43 @@ def fit_greybox_files(records, params0: PlantParams, free: Sequence[str], *, max
                         {"free": list(free), "warnings": list(fit.warnings_),
                          "parameter_scale": "log", "converged": bool(fit.converged_),
                          "max_evaluations": int(max_evaluations), "starts": int(starts)}), fit
+
+
+def greybox_plots(fit, records, out: Path) -> dict[Path, bytes]:
+    """The comparison (measured against the fitted plant's free-run simulation, every fitted
+    output) and residual plots (stroke simulation error) of a grey-box fit, one pair per
+    record, named as :func:`write_identification` names a linear model's.
+
+    Parameters
+    ----------
+    fit : GreyBoxFit
+        A finished fit (its ``params_``, ``outputs`` and ``start_states_``).
+    records : sequence of StandData
+        The records it was fitted to, in the same order.
+    out : Path
+        The model file the plots go beside.
+    """
+    from tlw.plant.plots import figure_png
+    from tlw.plant.simulate import simulate
+
+    from .validation import Comparison, fit_percent, plot_compare, plot_residuals, residual_test
+    stem = Path(out).with_suffix("")
+    outputs = tuple(o for o in fit.outputs if o in ("stroke_m", "pressure_1_Pa", "pressure_2_Pa"))
+    plots = {}
+    for k, record in enumerate(records):
+        exp = Experiment.from_stand(record, inputs=("command_V",), outputs=outputs)
+        sim = simulate(fit.params_, exp.u[:, 0], sample_rate_Hz=1.0 / exp.dt_s,
+                       initial=fit.start_states_[k])
+        yhat = np.column_stack([getattr(sim, o) for o in outputs])
+        rmse = np.sqrt(np.mean((exp.y - yhat) ** 2, axis=0))
+        comparison = Comparison(yhat, fit_percent(exp.y, yhat), rmse, "simulation", None,
+                                "grey-box", outputs)
+        tag = f".{k + 1}" if len(records) > 1 else ""
+        plots[Path(f"{stem}.compare{tag}.png")] = figure_png(plot_compare(exp, comparison))
+        stroke = Experiment.from_stand(record, inputs=("command_V",), outputs=("stroke_m",))
+        test = residual_test(exp.y[:, 0] - yhat[:, 0], stroke, max_lag=min(25, exp.n_samples // 2 - 1))
+        plots[Path(f"{stem}.residuals{tag}.png")] = figure_png(plot_residuals(test))
+    return plots
 
 
 def write_identification(report: IdentificationReport, out: Path, *, force: bool = False) -> list[str]:

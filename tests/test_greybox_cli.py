@@ -44,6 +44,11 @@ def test_the_fit_from_a_start_off_by_2_to_2_5x_converges_to_the_truth(cli, tmp_p
         # The records' noise is small: the truth within 5 standard errors and 1e-4 relative.
         assert est[name] == pytest.approx(value, rel=1e-4), name
         assert abs(est[name] - value) < 5 * se[name] + 1e-9 * abs(value), name
+    # Beside the model, per record: the fitted plant's free run against the measurement, and its
+    # stroke residuals (fit in simulation near 100 % at the truth).
+    for k in (1, 2):
+        for kind in ("compare", "residuals"):
+            assert (tmp_path / f"gb.{kind}.{k}.png").stat().st_size > 10_000
 
 
 def test_an_unconverged_fit_exits_1_and_is_marked(cli, tmp_path, start_file):
