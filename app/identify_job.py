@@ -32,7 +32,7 @@ def _model_lines(figures: dict, settings: dict | None) -> list[str]:
         order = ",".join(str(v) for v in settings.get("order", []))
         lines.append(f"  structure {settings.get('structure')} ({order}"
                      f"{', integrator' if settings.get('integrator') else ''}), sample time "
-                     f"{settings.get('dt_s', '')}; drift removed: {figures.get('drift_removed')}; "
+                     f"{settings.get('dt_s', float('nan')):g} s; drift removed: {figures.get('drift_removed')}; "
                      f"dead zone: {figures.get('dead_zone')} the data")
     op = figures.get("operating_point")
     if op:
@@ -52,8 +52,27 @@ def _model_lines(figures: dict, settings: dict | None) -> list[str]:
     return lines
 
 
-def _text(structure: str, out: Path, figures: dict, settings: dict | None = None) -> str:
-    lines = [f"{structure} model written to {out}", *_model_lines(figures, settings)]
+#: Coefficients printed with their standard errors (the rest are in the model file).
+SHOWN_COEFFICIENTS = 12
+
+
+def _coefficient_lines(model) -> list[str]:
+    """The estimated coefficients with their standard errors, as ``name estimate +- std``."""
+    if model is None or model.parameters is None or not len(model.parameter_names):
+        return []
+    std = model.parameter_std
+    items = [f"{n} {v:.5g}" + (f" +- {s:.2g}" if std is not None else "")
+             for n, v, s in zip(model.parameter_names, model.parameters,
+                                std if std is not None else [None] * len(model.parameters))]
+    more = len(items) - SHOWN_COEFFICIENTS
+    shown = ", ".join(items[:SHOWN_COEFFICIENTS]) + (f", ... {more} more in the model file" if more > 0 else "")
+    return [f"  coefficients (estimate +- standard error): {shown}"]
+
+
+def _text(structure: str, out: Path, figures: dict, settings: dict | None = None,
+          model=None) -> str:
+    lines = [f"{structure} model written to {out}", *_model_lines(figures, settings),
+             *_coefficient_lines(model)]
     for entry in figures.get("validation", []):
         fits = ", ".join(f"{k.removeprefix('fit_percent_').replace('_', ' ')}: {v[0]:.2f} %"
                          for k, v in entry.items() if k.startswith("fit_percent_"))
@@ -252,4 +271,4 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         written = write_identification(report, out, force=force)
     settings = {**dict(report.model.settings), "dt_s": report.model.dt_s}
     return {"model": str(out), "figures": report.figures, "files": written,
-            "text": _text(structure, out, report.figures, settings)}
+            "text": _text(structure, out, report.figures, settings, report.model)}
