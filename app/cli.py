@@ -88,6 +88,13 @@ def _add_out(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
 
 
+def _add_plant_fmu(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant-fmu", metavar="FILE",
+                   help="run the closed loops on this FMI 2.0 co-simulation FMU instead of the built-in plant")
+    p.add_argument("--fmu-map", metavar="TOML",
+                   help="workbench signals and parameters -> the FMU's variables (default: the names of tlw's own FMU)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``tlw`` and its subcommands."""
     parser = argparse.ArgumentParser(
@@ -195,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="design from a model the model gate refuses (unstable, poor fit, feedthrough, unsupported resonance); the risk is printed")
     p.add_argument("--no-gate", dest="gate", action="store_false",
                    help="exit 0 even when a design fails its verification (the verdicts are still printed)")
+    _add_plant_fmu(p)
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("report", help="robustness study and HTML report; exit 1 if the specification fails")
@@ -209,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask distributed cluster")
     p.add_argument("--out", default="report_out", metavar="DIR", help="output directory (default report_out)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    _add_plant_fmu(p)
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("export", help="a designed controller as dependency-free C99, or the plant as an FMI 2.0 FMU")
@@ -389,6 +398,7 @@ def _cmd_design(args) -> int:
     summary = run_design(args.controller, model=args.model, params_file=args.params,
                          sample_time_s=args.sample_time, out=Path(args.out), force=args.force,
                          gate=args.gate, workers=args.workers, accept_model_risk=args.accept_model_risk,
+                         plant_fmu=args.plant_fmu, fmu_map=args.fmu_map,
                          progress=lambda text: print(text, file=sys.stderr, flush=True))
     _emit(args, summary, summary.pop("text"))
     return 0 if summary["passed"] or not args.gate else 1
@@ -424,7 +434,8 @@ def _cmd_report(args) -> int:
                          controllers=args.controllers.split(",") if args.controllers else None,
                          model=args.model, params_file=args.params, workdir=args.workdir,
                          scheduler=args.scheduler, workers=args.workers, montecarlo=args.montecarlo,
-                         out=Path(args.out), force=args.force)
+                         out=Path(args.out), force=args.force,
+                         plant_fmu=args.plant_fmu, fmu_map=args.fmu_map)
     _emit(args, summary, summary.pop("text"))
     return 0 if summary["passed"] else 1
 

@@ -25,6 +25,7 @@ from tlw.design.loopplots import plot_loop_views
 from tlw.design.matfile import controller_mat_bytes, controller_mat_variables
 from tlw.design.stepplots import plot_closed_loop, plot_step_overview
 from tlw.identify.matfile import file_sha256
+from tlw.plant.fmu_plant import MARGINS_NOTE as FMU_MARGINS_NOTE, FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write_group, check_output_path
 from tlw.plant.params import load_params
@@ -32,7 +33,6 @@ from tlw.plant.plots import figure_png
 from tlw.plant.standdata import write_stand_csv
 
 __all__ = ["run_design"]
-
 
 def _plot_sweep(evaluations) -> Figure:
     """IAE and overshoot against the load-mass factor, at most five controllers to a panel;
@@ -147,11 +147,11 @@ def controller_figures(name: str, ev) -> dict[str, bytes]:
     return out
 
 
-def _evaluate_one(name: str, dm):
+def _evaluate_one(name: str, dm, plant_fmu=None):
     try:
         mat = {}                  # the MATLAB export of the design, taken before its first run
         ev = evaluate_controller(name, dm, on_design=lambda c: mat.update(
-            controller_mat_variables(c, name=name)))
+            controller_mat_variables(c, name=name)), plant_fmu=plant_fmu)
         outcome = (ev, controller_figures(name, ev), mat)
     except DesignError as exc:
         outcome = exc
@@ -159,9 +159,9 @@ def _evaluate_one(name: str, dm):
     return name, outcome
 
 
-def _warm_adaptive(name: str, dm):
+def _warm_adaptive(name: str, dm, plant_fmu=None):
     try:
-        return name, warm_start_sweep("adaptive", dm)
+        return name, warm_start_sweep("adaptive", dm, plant_fmu=plant_fmu)
     except DesignError as exc:
         return name, exc
 
@@ -170,7 +170,8 @@ def _warm_adaptive(name: str, dm):
 WARM_ADAPTIVE = "adaptive (warm start)"
 
 
-def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bool = False):
+def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bool = False,
+                  plant_fmu=None):
     """(name, ControllerEvaluation or DesignError) for each name, as they finish, and with
     ``warm_adaptive`` (WARM_ADAPTIVE, DataFrame or DesignError) too: in this process for one
     task or one worker, else on local worker processes (each task is seeded and independent,
@@ -184,7 +185,7 @@ def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bo
             if progress:
                 progress(f"designing and verifying {name} ..." if fn is _evaluate_one
                          else f"{name} over the mass sweep ...")
-            yield fn(name, dm)
+            yield fn(name, dm, plant_fmu)
         return
     if progress:
         progress(f"designing and verifying {', '.join(names)} on {n} processes ...")
@@ -192,7 +193,7 @@ def _evaluate_all(names, dm, workers: int | None, progress, *, warm_adaptive: bo
                                       else "spawn")
     _picklable_systems()                       # the design model goes to the workers
     with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-        futures = [pool.submit(fn, name, dm) for fn, name in tasks]
+        futures = [pool.submit(fn, name, dm, plant_fmu) for fn, name in tasks]
         for fut in as_completed(futures):
             name, outcome = fut.result()
             if progress:
@@ -227,7 +228,8 @@ MAX_SAMPLE_TIME_S = 0.1
 
 def run_design(controller: str, *, model: str | None, params_file: str | None,
                sample_time_s: float | None, out: Path, force: bool, gate: bool = True,
-               progress=None, workers: int | None = None, accept_model_risk: bool = False) -> dict:
+               progress=None, workers: int | None = None, accept_model_risk: bool = False,
+               plant_fmu: str | None = None, fmu_map: str | None = None) -> dict:
     """Design, evaluate and write; ``summary["passed"]`` is False when a requested design
     failed its verification (the CLI then exits 1 unless ``gate`` is False). ``workers``:
     local processes for several designs (default: the machine's cores).
@@ -254,6 +256,10 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         Local processes for several designs.
     accept_model_risk : bool
         Design from a model the model gate would refuse (its warnings are kept).
+    plant_fmu, fmu_map : str or None
+        Run the closed loops on this FMU (through the map's TOML file; default the names of
+        the workbench's own FMU) instead of the built-in plant; the plant verification's
+        margins stay on the built-in plant's linearisation.
     """
     names = list(CONTROLLER_NAMES) if controller == "all" else [controller]
     unknown = [n for n in names if n not in CONTROLLER_NAMES]
@@ -267,6 +273,9 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
                           f"not fit the closed-loop runs in memory), got {sample_time_s:g} s")
     if workers is not None and workers < 1:
         raise DesignError(f"--workers: expected a positive number of processes, got {workers}")
+    if fmu_map and not plant_fmu:
+        raise DesignError("--fmu-map: expected --plant-fmu FILE with it")
+    fmu = FmuPlant(plant_fmu, fmu_map) if plant_fmu else None      # checked before any design
     params = load_params(params_file)
     model_warnings = []
     if model:
@@ -286,7 +295,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
     mat_variables = {}
     warm = None
     for name, outcome in _evaluate_all(names, dm, workers, progress,
-                                       warm_adaptive=controller == "all" and "adaptive" in names):
+                                       warm_adaptive=controller == "all" and "adaptive" in names,
+                                       plant_fmu=fmu):
         if name == WARM_ADAPTIVE:
             warm = None if isinstance(outcome, DesignError) else outcome
             if warm is None:
@@ -314,13 +324,16 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         if "deadbeat" in evaluations and "pi" in evaluations:
             if progress:
                 progress("dead-beat slowed to the PI's speed over the mass sweep ...")
-            matched = matched_deadbeat_sweep(evaluations["pi"], evaluations["deadbeat"], dm)
+            matched = matched_deadbeat_sweep(evaluations["pi"], evaluations["deadbeat"], dm,
+                                             plant_fmu=fmu)
         findings = paper_findings(evaluations, adaptive_warm=warm, deadbeat_matched=matched)
     elapsed = time.perf_counter() - t0
     passed = not design_failures and all(ev.passed for ev in evaluations.values())
     summary = {"design_model": dm.source, "design_model_notes": list(dm.notes),
                "sample_time_s": dm.sample_time_s, "elapsed_s": elapsed,
                "passed": passed, "gate": gate,
+               "plant": "built-in" if fmu is None else {"fmu": fmu.describe(),
+                                                        "margins": FMU_MARGINS_NOTE},
                "controllers": {n: {"description": ev.description, "passed": ev.passed,
                                    "failures": list(ev.failures),
                                    "nominal": ev.nominal_metrics,
@@ -359,6 +372,9 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
                                     force=force))
     lines = [f"designed from {dm.source}; sample time {dm.sample_time_s:g} s; {elapsed:.1f} s"]
     lines += [f"  model: {note}" for note in dm.notes]
+    if fmu is not None:
+        lines += [f"  plant: the FMU {fmu.path} ({fmu.model_name}; map {fmu.map.source})",
+                  f"  {FMU_MARGINS_NOTE}"]
     for name, ev in evaluations.items():
         lines.append(_nominal_line(name, ev))
         if (plant := _plant_line(ev)) is not None:

@@ -10,6 +10,7 @@ from typing import Sequence
 
 from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.plant.fmu_plant import MARGINS_NOTE as FMU_MARGINS_NOTE, FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import (atomic_write_group, check_output_path, ensure_directory,
                              remove_stale_temporaries)
@@ -36,7 +37,8 @@ def _spec(path: str | None) -> Specification:
 
 def run_report(*, study_file: str | None, spec_file: str | None, controllers: Sequence[str] | None,
                model: str | None, params_file: str | None, workdir: str | None, scheduler: str | None,
-               workers: int | None, montecarlo: int | None, out: Path, force: bool) -> dict:
+               workers: int | None, montecarlo: int | None, out: Path, force: bool,
+               plant_fmu: str | None = None, fmu_map: str | None = None) -> dict:
     """``tlw report``: run a robustness study, check it against a specification, write the report.
 
     Parameters
@@ -61,6 +63,10 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
         Output directory.
     force : bool
         Replace existing output files.
+    plant_fmu, fmu_map : str or None
+        Run the study on this FMU (through the map's TOML file; default the names of the
+        workbench's own FMU) instead of the built-in plant; margins stay on the built-in
+        plant's linearisation.
 
     Returns
     -------
@@ -86,6 +92,9 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
         raise StudyError(f"--workers: expected a positive number of processes, got {workers}")
     if scheduler is not None:
         check_scheduler_address(scheduler)
+    if fmu_map and not plant_fmu:
+        raise StudyError("--fmu-map: expected --plant-fmu FILE with it")
+    fmu = FmuPlant(plant_fmu, fmu_map) if plant_fmu else None      # checked before any run
     params = load_params(params_file)
     ensure_directory(out)
     remove_stale_temporaries(out)           # of a run that was killed
@@ -96,7 +105,7 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
     try:
         dm = design_model_from_file(model, params) if model else design_model_from_plant(params)
         study = run_study(definition, design_model=dm, workdir=workdir or (out / "runs"),
-                          n_workers=workers, scheduler=client, progress=True)
+                          n_workers=workers, scheduler=client, progress=True, plant_fmu=fmu)
     finally:
         if client is not None:
             client.close()
@@ -109,6 +118,9 @@ def run_report(*, study_file: str | None, spec_file: str | None, controllers: Se
              if (out / worst_file_name(c)).exists()]
     lines = [f"robustness report: {out / 'report.html'} ({len(study.runs)} runs); specification "
              f"{spec.name}: {'PASSED' if result.passed else 'FAILED'}"]
+    if fmu is not None:
+        lines += [f"  plant: the FMU {fmu.path} ({fmu.model_name}; map {fmu.map.source})",
+                  f"  {FMU_MARGINS_NOTE}"]
     lines += result.summary().splitlines()[1:]
     lines.append(f"  worst run of each controller as stand data: {', '.join(worst)}")
     return {"passed": bool(result.passed), "report": str(out / "report.html"), "runs": len(study.runs),

@@ -11,6 +11,13 @@ pays. The two loops' strokes are compared as well (they are the same plant, but 
 emulates tlw simulate's runs of equal commands and the stepper resets its step size every
 sample, so they differ at the integrator's tolerance).
 
+Then the same through the workbench's runner (:func:`tlw.design.runner.run_closed_loop`): the
+LQR of the catalogue on a 10 mm step with the stand's noise and quantisation, 3 s (3,000
+samples), on the built-in plant (Python path and compiled path) and on the FMU
+(:class:`tlw.plant.fmu_plant.FmuPlant`, Python path). Per sample: the runner's loop time
+(``elapsed_s``) and that time less the controller's (``controller_s``): the plant step plus
+the measurement chain and bookkeeping, which is what the FMU changes.
+
 ``python benchmarks/bench_fmu.py`` prints the JSON record.
 """
 
@@ -100,6 +107,34 @@ def _fmu(path: Path, dt: float, raw: bool) -> tuple[float, np.ndarray]:
     return elapsed / N, strokes
 
 
+def _runner_loops(path: Path, params) -> dict:
+    from tlw.design.catalogue import build_controller
+    from tlw.design.plant_model import design_model_from_plant
+    from tlw.design.runner import Scenario, run_closed_loop
+    from tlw.plant.fmu_plant import FmuPlant
+    controller = build_controller("lqr", design_model_from_plant(params))
+    scenario = Scenario(duration_s=3.0, step_m=0.01, step_time_s=0.1)
+    fmu = FmuPlant(path)
+    runs = {"builtin_python": dict(path="python"), "builtin_compiled": dict(path="compiled"),
+            "fmu_python": dict(plant_fmu=fmu)}
+    out, strokes = {}, {}
+    for name, kwargs in runs.items():
+        run_closed_loop(controller, params, scenario, **kwargs)          # warm up
+        res = run_closed_loop(controller, params, scenario, **kwargs)
+        n = res.time_s.size
+        out[f"{name}_us_per_sample"] = round(res.settings["elapsed_s"] / n * 1e6, 2)
+        if name != "builtin_compiled":      # the compiled loop does not time the controller
+            out[f"{name}_plant_us_per_sample"] = round(
+                (res.settings["elapsed_s"] - res.settings["controller_s"]) / n * 1e6, 2)
+        strokes[name] = res.stroke_m
+    fmu.close()
+    out["fmu_overhead_us_per_sample"] = round(out["fmu_python_plant_us_per_sample"]
+                                              - out["builtin_python_plant_us_per_sample"], 2)
+    out["max_stroke_difference_fmu_vs_builtin_m"] = float(
+        np.max(np.abs(strokes["fmu_python"] - strokes["builtin_python"])))
+    return out
+
+
 def main() -> dict:
     params = load_params()
     dt = 1.0 / params.stand.sample_rate_Hz
@@ -108,13 +143,15 @@ def main() -> dict:
         builtin_s, s_builtin = _builtin(params, dt)
         fmpy_s, s_fmu = _fmu(path, dt, raw=False)
         raw_s, s_raw = _fmu(path, dt, raw=True)
+        runner = _runner_loops(path, params)
     return {"samples": N, "sample_time_s": dt,
             "builtin_step_us": round(builtin_s * 1e6, 2),
             "fmu_via_fmpy_us": round(fmpy_s * 1e6, 2),
             "fmu_ctypes_dostep_us": round(raw_s * 1e6, 2),
             "fmpy_over_builtin": round(fmpy_s / builtin_s, 2),
             "max_stroke_difference_m": float(np.max(np.abs(s_fmu - s_builtin))),
-            "fmpy_vs_ctypes_same_strokes": bool(np.array_equal(s_fmu, s_raw))}
+            "fmpy_vs_ctypes_same_strokes": bool(np.array_equal(s_fmu, s_raw)),
+            "closed_loop_runner": runner}
 
 
 if __name__ == "__main__":

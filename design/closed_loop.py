@@ -174,7 +174,8 @@ class ClosedLoopResult:
         (stroke [m], pressure_1 [Pa], pressure_2 [Pa])
     command_V : (n,) applied command [V], held from each instant to the next
     states : (n, 6) nonlinear plant states (see :mod:`tlw.plant.layout`); for the linear plant
-        (n, nx), the linear model's state deviations
+        (n, nx), the linear model's state deviations; for an FMU (n, 4), its stroke, stroke
+        rate and pressures
     saturated : (n,) bool, the command at the limit
     settings : read-only mapping: plant, sample time, scenario, controller's ``describe()``,
         run time ``elapsed_s`` and ``controller_s`` (time spent in ``controller.step``) [s]
@@ -202,8 +203,9 @@ class ClosedLoopResult:
 
     @property
     def pressures_Pa(self) -> np.ndarray:
-        """(n, 2) chamber pressures [Pa]: true for the nonlinear plant, measured for the linear."""
-        if self.settings.get("plant") == "nonlinear":
+        """(n, 2) chamber pressures [Pa]: true for the nonlinear plant and an FMU's outputs
+        (the holding pressures for an FMU without them), measured for the linear."""
+        if self.settings.get("plant") in ("nonlinear", "fmu"):
             return self.states[:, 2:4]
         return self.measured[:, 1:3]
 
@@ -221,9 +223,12 @@ class ClosedLoopResult:
             cols["measured_" + name] = self.measured[:, i]
         cols["command_V"] = self.command_V
         cols["saturated"] = self.saturated
-        names = (STATE_NAMES if self.states.shape[1] == len(STATE_NAMES)
-                 and self.settings.get("plant") == "nonlinear"
-                 else tuple(f"x{i}" for i in range(self.states.shape[1])))
+        if self.settings.get("plant") == "fmu":
+            names = STATE_NAMES[:4]           # the FMU's outputs: stroke, rate, pressures
+        elif self.states.shape[1] == len(STATE_NAMES) and self.settings.get("plant") == "nonlinear":
+            names = STATE_NAMES
+        else:
+            names = tuple(f"x{i}" for i in range(self.states.shape[1]))
         for i, name in enumerate(names):
             cols["state_" + name] = self.states[:, i]
         frame = pd.DataFrame(cols)

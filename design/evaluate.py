@@ -9,6 +9,11 @@ trajectory (:mod:`tlw.design.verdict`: settled, limit cycle, end stop, diverged,
 settled, chatter), and a design passes only when every run does. The figures are against the
 reference; the design model's margins sit beside the plant verification. Then the paper's
 four findings (Sec. 4) are checked against the verdicts and figures.
+
+With ``plant_fmu`` (a :class:`tlw.plant.fmu_plant.FmuPlant`) every closed-loop run steps that
+FMU instead of the built-in plant, at each case's parameter set (a case that changes a
+parameter the FMU's map does not carry is refused, naming it); the plant verification's
+margins stay on the built-in plant's linearisation (an FMU has none to offer).
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ from typing import Any, Sequence
 import control
 import numpy as np
 import pandas as pd
+
+from tlw.plant.fmu_plant import FmuPlant
 
 from .base import DesignError
 from .catalogue import STEP_M, build_controller
@@ -108,10 +115,15 @@ def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
 
 
-def judged_run(controller, params, scenario: Scenario) -> tuple[ClosedLoopResult, Verdict]:
+def judged_run(controller, params, scenario: Scenario, *, plant_fmu: FmuPlant | None = None,
+               nominal=None) -> tuple[ClosedLoopResult, Verdict]:
     """Run ``controller`` on the plant ``params`` through ``scenario`` and judge:
-    :func:`run_closed_loop` then :func:`tlw.design.verdict.judge`."""
-    result = run_closed_loop(controller, params, scenario)
+    :func:`run_closed_loop` then :func:`tlw.design.verdict.judge`. With ``plant_fmu`` the
+    run steps the FMU at ``params``, after checking that the map carries every parameter in
+    which ``params`` differs from ``nominal`` (when given)."""
+    if plant_fmu is not None and nominal is not None:
+        plant_fmu.check_params(params, nominal)
+    result = run_closed_loop(controller, params, scenario, plant_fmu=plant_fmu)
     return result, judge(result)
 
 
@@ -178,40 +190,44 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
                         mass_factors: Sequence[float] = MASS_FACTORS,
                         forces_N: Sequence[float] = FORCES_N,
                         disturbances_N: Sequence[float] = DISTURBANCES_N,
-                        on_design=None) -> ControllerEvaluation:
+                        on_design=None, plant_fmu: FmuPlant | None = None) -> ControllerEvaluation:
     """Design ``name`` from ``dm`` and evaluate it (see the module docstring).
 
     ``on_design``: None, or ``callable(controller)`` called with the designed controller before
     its first run (an export of the design as designed, without designing it twice).
     ``scenario`` is the nominal run; ``mass_factors`` scale the load mass of the mass sweep,
     ``forces_N`` [N] are the external forces of the force sweep and ``disturbances_N`` [N]
-    the force steps of the disturbance runs.
+    the force steps of the disturbance runs. ``plant_fmu``: run every case on that FMU instead
+    of the built-in plant (module docstring).
     """
     t0 = time.perf_counter()
+    fmu = {"plant_fmu": plant_fmu, "nominal": dm.params}
     controller = build_controller(name, dm)
     t_design = time.perf_counter() - t0
     if on_design is not None:
         on_design(controller)
     warnings, failures = [], []
-    nominal, verdict = judged_run(controller, dm.params, scenario)
+    nominal, verdict = judged_run(controller, dm.params, scenario, **fmu)
     nominal_metrics = run_row(nominal, verdict)
     failures += [f"nominal: {f}" for f in verdict.failures]
     rows, mass_results = [], []
     for factor, variant in load_mass_variants(dm.params, mass_factors):
-        res, v = judged_run(controller, variant, scenario)
+        res, v = judged_run(controller, variant, scenario, **fmu)
         rows.append({"mass_factor": float(factor), **run_row(res, v)})
         mass_results.append((float(factor), res))
         failures += [f"mass x{factor:g}: {f}" for f in v.failures]
     mass = pd.DataFrame(rows)
     force_rows = []
     for value in forces_N:
-        res, v = judged_run(controller, dm.params.with_load(external_force_N=float(value)), scenario)
+        res, v = judged_run(controller, dm.params.with_load(external_force_N=float(value)),
+                            scenario, **fmu)
         force_rows.append({"external_force_N": float(value), "kind": "static", **run_row(res, v)})
         failures += [f"force {value:+g} N: {f}" for f in v.failures]
     disturbed = replace(scenario, force_step_time_s=DISTURBANCE_TIME_S,
                         duration_s=max(scenario.duration_s, DISTURBANCE_TIME_S + 1.0))
     for value in disturbances_N:
-        res, v = judged_run(controller, dm.params, replace(disturbed, force_step_N=float(value)))
+        res, v = judged_run(controller, dm.params, replace(disturbed, force_step_N=float(value)),
+                            **fmu)
         force_rows.append({"external_force_N": float(value),
                            "kind": f"step at {DISTURBANCE_TIME_S:g} s", **run_row(res, v)})
         failures += [f"force step {value:+g} N at {DISTURBANCE_TIME_S:g} s: {f}" for f in v.failures]
@@ -240,34 +256,39 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
 
 
 def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
-                     mass_factors: Sequence[float] = MASS_FACTORS) -> pd.DataFrame:
+                     mass_factors: Sequence[float] = MASS_FACTORS,
+                     plant_fmu: FmuPlant | None = None) -> pd.DataFrame:
     """An adaptive controller over the mass sweep from a WARM start: at each mass it first
     runs the step once to learn, then ``restart()`` (histories cleared, estimate kept) and the
     judged run. The evaluation's own sweep is the cold start (reset before each run).
     ``name`` is the controller designed from ``dm``, ``scenario`` the run and ``mass_factors``
-    the load-mass factors."""
+    the load-mass factors; ``plant_fmu`` the FMU to run on instead of the built-in plant."""
     controller = build_controller(name, dm)
     if not hasattr(controller, "restart"):
         raise DesignError(f"{name}: expected an adaptive controller with restart(), got "
                           f"{type(controller).__name__}")
     rows = []
     for factor, variant in load_mass_variants(dm.params, mass_factors):
-        run_closed_loop(controller, variant, scenario)          # learning run (reset first)
+        if plant_fmu is not None:
+            plant_fmu.check_params(variant, dm.params)
+        run_closed_loop(controller, variant, scenario, plant_fmu=plant_fmu)   # learning run
         controller.restart()
-        res = run_closed_loop(controller, variant, scenario, reset=False)
+        res = run_closed_loop(controller, variant, scenario, reset=False, plant_fmu=plant_fmu)
         rows.append({"mass_factor": float(factor), **run_row(res, judge(res))})
     return pd.DataFrame(rows)
 
 
 def matched_deadbeat_sweep(pi: ControllerEvaluation, deadbeat: ControllerEvaluation,
                            dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,
-                           mass_factors: Sequence[float] = MASS_FACTORS) -> tuple[float, pd.DataFrame]:
+                           mass_factors: Sequence[float] = MASS_FACTORS,
+                           plant_fmu: FmuPlant | None = None) -> tuple[float, pd.DataFrame]:
     """The dead-beat slowed to the PI's speed, over the mass sweep: its period scaled by the
     ratio of the two nominal rise times (a finite-settling response's rise time is
     proportional to its period), so that the comparison of sensitivities is at comparable
     bandwidth, not a fast dead-beat against a slow PI. Returns (period [s], sweep).
     ``pi`` and ``deadbeat`` are the two evaluations, ``dm`` the design model, ``scenario``
-    the run and ``mass_factors`` the load-mass factors."""
+    the run, ``mass_factors`` the load-mass factors and ``plant_fmu`` the FMU to run on
+    instead of the built-in plant."""
     from .deadbeat import DampedDeadBeat
     rise_pi, rise_db = pi.nominal_metrics["rise_time_s"], deadbeat.nominal_metrics["rise_time_s"]
     period = deadbeat.description.get("control_sample_time_s")
@@ -278,7 +299,7 @@ def matched_deadbeat_sweep(pi: ControllerEvaluation, deadbeat: ControllerEvaluat
     controller = DampedDeadBeat(dm, sample_time_s=period, design_step_m=STEP_M)
     rows = []
     for factor, variant in load_mass_variants(dm.params, mass_factors):
-        res, v = judged_run(controller, variant, scenario)
+        res, v = judged_run(controller, variant, scenario, plant_fmu=plant_fmu, nominal=dm.params)
         rows.append({"mass_factor": float(factor), **run_row(res, v)})
     return float(period), pd.DataFrame(rows)
 

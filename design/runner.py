@@ -8,8 +8,9 @@ At each sample ``k`` (``t_k = k dt``, ``dt`` the controller's sample time) the r
 2. asks the controller: ``u_k = controller.step(r_k, measurement)``, clipped to
    +-``valve.command_max_V`` (and, with ``Scenario.command_dac``, rounded to the DAC step);
 3. advances the plant one sample with ``u_k`` held: the nonlinear plant through
-   :func:`tlw.plant.integrate.make_stepper`, or the linear design model
-   ``x+ = A x + B u`` (output plus the operating-point stroke).
+   :func:`tlw.plant.integrate.make_stepper`, the linear design model
+   ``x+ = A x + B u`` (output plus the operating-point stroke), or a user's FMU
+   (:class:`tlw.plant.fmu_plant.FmuPlant`, ``plant="fmu"``: one ``fmi2DoStep`` per sample).
 
 The noise streams are those of :class:`~tlw.plant.measurement.MeasurementChain` (children of
 ``np.random.SeedSequence(seed)`` keyed by the channel name), so a noise-on run records exactly
@@ -35,6 +36,7 @@ from tlw.design.closed_loop import (SETTLE_RULE, ClosedLoopResult, Scenario, Set
                                     first_index, run_setup, stop_reason)
 from tlw.design.plant_model import DesignModel
 from tlw.design.stepplots import plot_closed_loop
+from tlw.plant.fmu_plant import FmuPlant
 from tlw.plant.integrate import STATUS_OK, make_stepper
 from tlw.plant.layout import P_F_EXT, pack
 from tlw.plant.params import PlantParams
@@ -42,7 +44,7 @@ from tlw.plant.params import PlantParams
 __all__ = ["Scenario", "SettleRule", "SETTLE_RULE", "ClosedLoopResult", "run_closed_loop",
            "plot_closed_loop", "PATHS"]
 
-_PLANTS = ("nonlinear", "linear")
+_PLANTS = ("nonlinear", "linear", "fmu")
 #: The runner's paths: ``"auto"`` takes the compiled loop where it supports the controller.
 PATHS = ("auto", "python", "compiled")
 
@@ -78,7 +80,8 @@ def _linear_setup(design_model: DesignModel | None, dt: float, s0: float):
 
 def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scenario, *,
                     plant: str = "nonlinear", design_model: DesignModel | None = None,
-                    rtol: float = 1e-7, reset: bool = True, path: str = "auto") -> ClosedLoopResult:
+                    rtol: float = 1e-7, reset: bool = True, path: str = "auto",
+                    plant_fmu: FmuPlant | None = None) -> ClosedLoopResult:
     """Run ``controller`` in closed loop on the plant (see the module docstring).
 
     Parameters
@@ -89,16 +92,22 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         The plant (nonlinear) and the measurement chain, command limit and holding pressures
         (both plants).
     scenario : Scenario
-    plant : "nonlinear" or "linear"
+    plant : "nonlinear", "linear" or "fmu"
         The nonlinear plant, or the design model's ``sys_d`` (needs ``design_model`` at the
         controller's sample time; the measured pressures are then the holding steady state's,
-        plus noise; no force disturbance).
+        plus noise; no force disturbance), or the FMU ``plant_fmu`` (the default when one is
+        given).
     design_model : DesignModel, optional
         The linear plant of ``plant="linear"``.
     rtol : float
         Relative tolerance of the plant integrator.
     reset : bool
         Reset the controller before the run.
+    plant_fmu : FmuPlant, optional
+        The plant of ``plant="fmu"``, stepped on the Python path: instantiated at ``params``
+        (its mapped parameters), started at the initial stroke, the tolerance ``rtol`` where
+        the map carries one; states (n, 4): stroke, stroke rate, pressures (the holding
+        pressures where the FMU has none; NaN rate where it has none).
     path : "auto", "python" or "compiled"
         ``"compiled"``: the whole loop compiled (:mod:`tlw.design.fastloop`: every controller
         of the catalogue; the self-tuner's redesign steps call back into Python), the same run
@@ -116,12 +125,21 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
     if not isinstance(controller, Controller):
         raise DesignError(f"controller: expected a tlw.design.base.Controller, got "
                           f"{type(controller).__name__}")
+    if plant_fmu is not None and plant == "nonlinear":
+        plant = "fmu"
+    if plant == "fmu" and not isinstance(plant_fmu, FmuPlant):
+        raise DesignError(f"plant_fmu: expected an FmuPlant for plant='fmu', got "
+                          f"{type(plant_fmu).__name__}")
+    if plant_fmu is not None and plant != "fmu":
+        raise DesignError(f"plant_fmu: given with plant={plant!r}; expected plant='fmu'")
     if plant not in _PLANTS:
         raise DesignError(f"plant: expected one of {list(_PLANTS)}, got {plant!r}")
     if not (1e-13 <= rtol <= 1e-2):
         raise DesignError(f"rtol: expected a value in [1e-13, 1e-2], got {rtol}")
     if path not in PATHS:
         raise DesignError(f"path: expected one of {list(PATHS)}, got {path!r}")
+    if plant == "fmu" and path != "compiled":
+        path = "python"
     if path == "compiled" and plant != "nonlinear":
         raise DesignError(f"path='compiled': expected plant='nonlinear', got {plant!r}")
     if path == "auto" and os.environ.get("TLW_CLOSED_LOOP") == "python":
@@ -145,6 +163,17 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
         k_force = first_index(scenario.force_step_time_s, dt) if scenario.force_step_N else n
         y = op.state()
         states = np.empty((n, y.size))
+    elif plant == "fmu":
+        force_before = params.load.external_force_N
+        force_after = force_before + scenario.force_step_N
+        k_force = first_index(scenario.force_step_time_s, dt) if scenario.force_step_N else n
+        if scenario.force_step_N and not plant_fmu.has_force_input:
+            raise DesignError(f"force_step_N: the FMU has no input mapped to external_force_N; "
+                              f"expected 0, got {scenario.force_step_N} N")
+        plant_fmu.instantiate(params, s0, tolerance=rtol, external_force_N=force_before)
+        force = force_before
+        p_hold = None if plant_fmu.has_pressures else (op.pressure_1_Pa, op.pressure_2_Pa)
+        states = np.empty((n, 4))
     else:
         if scenario.force_step_N != 0.0:
             raise DesignError(f"force_step_N: the linear model has no force input; expected 0 "
@@ -174,6 +203,12 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
     t_start = clock()
     for k in range(n):
         if plant == "nonlinear":
+            states[k] = y
+            s, p1, p2 = y[0], y[2], y[3]
+        elif plant == "fmu":
+            y = plant_fmu.outputs()
+            if p_hold is not None:
+                y = (y[0], y[1], *p_hold)
             states[k] = y
             s, p1, p2 = y[0], y[2], y[3]
         else:
@@ -209,15 +244,27 @@ def run_closed_loop(controller: Controller, params: PlantParams, scenario: Scena
                 failure = (f"plant integration failed at sample {k} (t = {k * dt:.6g} s): "
                            f"step size underflow at rtol {rtol}")
                 break
+        elif plant == "fmu":
+            if k == k_force:
+                force = force_after
+            failure = plant_fmu.step(u, dt, force)
+            if failure:
+                break
         else:
             x = a @ x + b * u
     elapsed = clock() - t_start
+    if plant == "fmu":
+        plant_fmu.terminate()
+        if failure:                 # the last state read is the one before the failed step
+            failure = f"plant integration failed at sample {k} (t = {k * dt:.6g} s): {failure}"
     settings = {**scenario.settings(), "initial_stroke_m": s0, "plant": plant,
                 "sample_time_s": dt, "rtol": rtol,
                 "command_limit_V": min(u_max, controller.command_limit_V),
                 "controller": controller.describe(), "elapsed_s": elapsed, "controller_s": t_ctl,
                 "stroke_range_m": s_range, "stopped": stopped, "plant_failure": failure,
                 "path": "python"}
+    if plant == "fmu":
+        settings["fmu"] = plant_fmu.describe()
     if k + 1 < n:                      # stopped early: keep what was run
         keep = k + 1
         r, stroke, measured, command = r[:keep], stroke[:keep], measured[:keep], command[:keep]

@@ -13,6 +13,10 @@ fingerprint) is an error.
 The numbers go through the files in every mode (JSON keeps a float's repr exactly), so the
 in-process, pool and Dask runs give identical tables.
 
+With a plant FMU (:class:`tlw.plant.fmu_plant.FmuPlant`) its path and map travel in the
+context and each worker process loads its own instance (cached for the study), which every
+task of that worker steps in place of the built-in plant.
+
 The design model travels to the workers as a cloudpickle blob (python-control's systems hold
 lambdas that plain pickle refuses).
 
@@ -49,9 +53,11 @@ from tlw.design.plant_model import DesignModel
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import inflated_mass_kg
 from tlw.design.verdict import judge
+from tlw.plant.fmu_plant import FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write, remove_stale_temporaries
 from tlw.plant.params import params_to_dict
+from tlw.plant.validate import finite_or_none
 
 from .scenarios import ScenarioSpec, StudyError, plant_for
 from .verdicts import diverged_row, verdict_row
@@ -72,19 +78,21 @@ METRIC_COLUMNS = {"abs_offset_m": "abs_offset", "overshoot_pct": "overshoot_pct"
 
 _MODELS: dict[str, DesignModel] = {}
 _CONTROLLERS: dict[tuple[str, str], Controller] = {}
+_FMUS: list[tuple[FmuPlant, FmuPlant]] = []     # (as sent, this process's loaded instance)
 
 
 @dataclass(frozen=True, eq=False)
 class TaskContext:
     """What every task of a study shares: the design model (cloudpickle, ``model_blob``), its
-    ``token``, the nominal ``scenario``'s settings, the integrator tolerance ``rtol`` and the
-    study ``fingerprint``."""
+    ``token``, the nominal ``scenario``'s settings, the integrator tolerance ``rtol``, the
+    study ``fingerprint`` and the plant FMU ``plant_fmu`` (None: the built-in plant)."""
 
     model_blob: bytes
     token: str
     scenario: dict
     rtol: float
     fingerprint: str
+    plant_fmu: FmuPlant | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +134,21 @@ def design_controller(ctx: TaskContext, name: str) -> Controller:
     return _CONTROLLERS[key]
 
 
+def _plant_fmu(ctx: TaskContext) -> FmuPlant | None:
+    """This process's instance of the context's FMU (one at a time, like the models)."""
+    sent = ctx.plant_fmu
+    if sent is None:
+        return None
+    for key, loaded in _FMUS:
+        if key is sent or (key.path == sent.path and key.map == sent.map and key.guid == sent.guid):
+            return loaded
+    for _, loaded in _FMUS:
+        loaded.close()
+    _FMUS.clear()
+    _FMUS.append((sent, sent))
+    return sent
+
+
 def _clean_verdict(verdict) -> dict[str, Any] | None:
     if verdict is None:
         return None
@@ -152,8 +175,9 @@ def simulate(ctx: TaskContext, controller_name: str, spec: ScenarioSpec) -> Simu
     controller = copy.deepcopy(design_controller(ctx, controller_name))
     plant = plant_for(spec, dm.params)
     scenario = Scenario(**{**ctx.scenario, "seed": int(spec.seed)})
+    fmu = _plant_fmu(ctx)
     try:
-        result = run_closed_loop(controller, plant, scenario, rtol=ctx.rtol)
+        result = run_closed_loop(controller, plant, scenario, rtol=ctx.rtol, plant_fmu=fmu)
         failure = result.settings.get("plant_failure")
     except DesignError as exc:      # a runner that raises when the integrator gives up
         result, failure = None, str(exc)

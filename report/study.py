@@ -42,6 +42,7 @@ from tlw.design.evaluate import controller_margins
 from tlw.design.verification import verify_on_plant
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.design.verdict import judge
+from tlw.plant.fmu_plant import MARGINS_NOTE as FMU_MARGINS_NOTE, FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import remove_stale_temporaries
 from tlw.plant.params import load_params, params_to_dict
@@ -254,16 +255,19 @@ def _versions() -> dict[str, str]:
             "pandas": pd.__version__, "tlw": tlw.__version__}
 
 
-def _fingerprint(definition: StudyDefinition, token: str, rtol: float) -> str:
-    text = json.dumps({"definition": definition.to_dict(), "model": token, "rtol": rtol,
-                       "format": 2}, sort_keys=True)
+def _fingerprint(definition: StudyDefinition, token: str, rtol: float,
+                 plant: dict | None = None) -> str:
+    fields = {"definition": definition.to_dict(), "model": token, "rtol": rtol, "format": 2}
+    if plant is not None:              # the built-in plant's studies keep their fingerprints
+        fields["plant_fmu"] = plant
+    text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def run_study(definition: StudyDefinition, *, design_model: DesignModel | None = None,
               workdir: str | Path | None = None, n_workers: int | None = None,
               scheduler: Any = None, progress: bool = True, rtol: float = 1e-7,
-              keep_worst: bool = True) -> StudyResult:
+              keep_worst: bool = True, plant_fmu: FmuPlant | None = None) -> StudyResult:
     """Run a robustness study (see the module docstring).
 
     Parameters
@@ -286,6 +290,11 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
     keep_worst : bool
         Repeat the worst run of each controller here and keep it as a stand-data record
         (``StudyResult.worst_records``); one more run per controller.
+    plant_fmu : FmuPlant or None
+        Run every scenario on this FMU (at the scenario's parameters, through its map; each
+        worker loads its own instance) instead of the built-in plant. A scenario that varies
+        a parameter the map does not carry is refused before any run. The margins and the
+        plant verification stay on the built-in plant's linearisation.
     """
     if not isinstance(definition, StudyDefinition):
         raise StudyError(f"definition: expected a StudyDefinition, got {type(definition).__name__}")
@@ -298,8 +307,15 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
     token = model_token(dm)
     scenario = definition.scenario.settings()
     scenario.pop("reference")
+    fmu_info = None
+    if plant_fmu is not None:
+        if not isinstance(plant_fmu, FmuPlant):
+            raise StudyError(f"plant_fmu: expected an FmuPlant, got {type(plant_fmu).__name__}")
+        for spec in specs:
+            plant_fmu.check_params(plant_for(spec, dm.params), dm.params)
+        fmu_info = {k: v for k, v in plant_fmu.describe().items() if k != "file"}
     ctx = TaskContext(cloudpickle.dumps(dm), token, scenario, float(rtol),
-                      _fingerprint(definition, token, float(rtol)))
+                      _fingerprint(definition, token, float(rtol), fmu_info), plant_fmu)
     # Designed here once: for the margins, and cached for in-process (and forked) workers.
     designed = {name: design_controller(ctx, name) for name in definition.controllers}
     margins = {name: _margins(c, dm) for name, c in designed.items()}
@@ -362,7 +378,8 @@ def run_study(definition: StudyDefinition, *, design_model: DesignModel | None =
         "scenarios": [s.to_dict() for s in specs],
         "params": params_to_dict(dm.params), "design_model": dm.source,
         "sample_time_s": dm.sample_time_s, "rtol": float(rtol), "versions": _versions(),
-        "assumptions": list(ASSUMPTIONS),
+        "assumptions": list(ASSUMPTIONS) + ([FMU_MARGINS_NOTE] if plant_fmu is not None else []),
+        "plant": "built-in" if fmu_info is None else {"fmu": plant_fmu.describe()},
         "controllers": {n: _clean(c.describe()) for n, c in designed.items()},
         "identified": None if dist is None else dist.describe(),
         "worst_runs": worst_info,

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from tlw.identify.greybox_params import apply_to_params, resolve_free
-from tlw.identify.modelfile import GreyBoxModel, save_model
+from tlw.identify.modelfile import GreyBoxModel, ModelFileError, save_model
 from tlw.plant.params import load_params
 from tlw.report.identified import MAX_ATTEMPTS, IdentifiedDistribution
 from tlw.report.scenarios import StudyDefinition, StudyError, scenarios
@@ -126,13 +126,14 @@ def test_linear_scale_when_the_file_says_so(tmp_path):
     assert abs(v.std(ddof=1) / 100.0 - 1) < 4 / np.sqrt(2 * (N - 1))
 
 
-@pytest.mark.parametrize("std, corr, message", [
-    ([np.inf], [[1.0]], "finite non-negative standard errors"),
-    ([1.0], [[2.0]], "unit diagonal"),
+@pytest.mark.parametrize("std, corr, error, message", [
+    # A non-finite standard error is written as null and refused when the file is read.
+    ([np.inf], [[1.0]], ModelFileError, "std_errors.viscous_friction: expected finite numbers"),
+    ([1.0], [[2.0]], StudyError, "unit diagonal"),
 ])
-def test_bad_distributions_are_refused(tmp_path, std, corr, message):
+def test_bad_distributions_are_refused(tmp_path, std, corr, error, message):
     path = _model_file(tmp_path, ("viscous_friction",), [1000.0], std, corr)
-    with pytest.raises(StudyError, match=message):
+    with pytest.raises(error, match=message):
         _draws(path, 1)
 
 
