@@ -341,6 +341,7 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
                                    "design_model_margins": ev.margins,
                                    "plant_verification": (None if ev.plant_verification is None
                                                           else ev.plant_verification.to_dict()),
+                                   "margins_over_draws": ev.robust_margins,
                                    "mass_sweep": ev.mass_sweep.to_dict(orient="list"),
                                    "force_sweep": ev.force_sweep.to_dict(orient="list"),
                                    "timings_s": ev.timings_s}
@@ -379,6 +380,8 @@ def run_design(controller: str, *, model: str | None, params_file: str | None,
         lines.append(_nominal_line(name, ev))
         if (plant := _plant_line(ev)) is not None:
             lines.append(plant)
+        if ev.robust_margins:
+            lines.append(f"      {ev.robust_margins.get('summary') or ev.robust_margins.get('error')}")
         for f in ev.failures[:3]:
             lines.append(f"      {f}")
         if len(ev.failures) > 3:

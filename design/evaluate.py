@@ -26,6 +26,8 @@ import control
 import numpy as np
 import pandas as pd
 
+from tlw.identify.experiment import IdentificationError
+from tlw.identify.model_draws import DRAWABLE_KINDS
 from tlw.plant.fmu_plant import FmuPlant
 
 from .base import DesignError
@@ -33,6 +35,7 @@ from .catalogue import STEP_M, build_controller
 from .metrics import loop_margins
 from .plant_model import DesignModel
 from .runner import ClosedLoopResult, Scenario, run_closed_loop
+from .robust_margins import margins_over_draws
 from .sweeps import load_mass_variants
 from .verdict import Verdict, judge
 from .verification import PlantVerification, verify_on_plant
@@ -70,6 +73,8 @@ class ControllerEvaluation:
     ``name`` is the controller's, ``margins`` its :func:`controller_margins`, ``warnings``
     the design's warnings, ``timings_s`` the design time and the whole evaluation's
     (``design_s``, ``total_s``) [s], ``mass_results`` the (factor, result) runs of the mass sweep and ``nominal_verdict`` the verdict of the nominal run.
+    ``robust_margins`` holds the margins over draws of an identified model's parameters
+    (:func:`tlw.design.robust_margins.margins_over_draws`), None for a design from the plant.
     """
 
     name: str
@@ -85,6 +90,7 @@ class ControllerEvaluation:
     nominal_verdict: Verdict | None = None
     failures: tuple[str, ...] = ()
     plant_verification: PlantVerification | None = None
+    robust_margins: dict | None = None
 
     @property
     def passed(self) -> bool:
@@ -249,10 +255,27 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
     fallbacks = getattr(controller, "fallbacks_", 0)
     if fallbacks:
         warnings.append(f"{name}: the solver failed {fallbacks} times; the fallback input was applied")
+    robust = _robust_margins(controller, dm)
+    if robust is not None and robust.get("flagged"):
+        warnings.append(f"{name}: {robust['summary']}")
     return ControllerEvaluation(name, controller.describe(), nominal, nominal_metrics, mass, force,
                                 controller_margins(controller, dm), tuple(warnings),
                                 {"design_s": t_design, "total_s": time.perf_counter() - t0},
-                                tuple(mass_results), verdict, tuple(failures), pv)
+                                tuple(mass_results), verdict, tuple(failures), pv, robust)
+
+
+def _robust_margins(controller, dm: DesignModel) -> dict | None:
+    """The margins over draws of an identified model's parameters (JSON-able, with its
+    ``summary`` line), for a linear stroke-only law designed from a model with a covariance;
+    None where there is nothing to draw or no such law."""
+    model = dm.identified
+    if model is None or model.covariance is None or model.kind not in DRAWABLE_KINDS:
+        return None
+    try:
+        result = margins_over_draws(controller, model, dm)
+    except (DesignError, IdentificationError) as exc:
+        return {"error": str(exc)}
+    return {**_jsonable(result.to_dict()), "summary": result.summary()}
 
 
 def warm_start_sweep(name: str, dm: DesignModel, *, scenario: Scenario = DEFAULT_SCENARIO,

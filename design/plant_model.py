@@ -30,7 +30,7 @@ from tlw.plant.params import PlantParams
 
 from .base import DesignError
 
-__all__ = ["DesignModel", "design_model_from_plant", "design_model_from_file"]
+__all__ = ["DesignModel", "design_model_from_plant", "design_model_from_file", "design_model_from_linear"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +57,9 @@ class DesignModel:
         Notes on the model for the reports.
     kind : {"plant", "identified"}
         A linearisation of the physical model, or a linear model from stand data.
+    identified : LinearModel or None
+        The identified model of kind "identified" (its covariance gives the draws the designs
+        are checked over).
     """
 
     sys_c: control.StateSpace | None
@@ -72,6 +75,9 @@ class DesignModel:
     #: "identified" (a linear model from stand data, its states of unknown meaning, its gain
     #: known to the identification's accuracy): designs keep more reserve from the latter.
     kind: str = "plant"
+    #: The identified linear model a design model of kind "identified" was made from (its
+    #: covariance gives the draws the designs are checked over), or None.
+    identified: LinearModel | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sys_c", read_only_system(self.sys_c))
@@ -128,10 +134,29 @@ def design_model_from_file(path: str | Path, params: PlantParams, *,
                            f"grey-box model {Path(path).name}, linearised")
     if not isinstance(model, LinearModel):
         raise DesignError(f"{path}: expected a linear or grey-box model file")
+    return design_model_from_linear(model, params, name=Path(path).name, sample_time_s=sample_time_s)
+
+
+def design_model_from_linear(model: LinearModel, params: PlantParams, *, name: str,
+                             sample_time_s: float | None = None) -> DesignModel:
+    """The design model of an identified linear model (what :func:`design_model_from_file`
+    makes of a model file; also of the drawn variants of one).
+
+    Parameters
+    ----------
+    model : LinearModel
+        From command_V to stroke_m.
+    params : PlantParams
+        The plant's parameters (limits, dead zone, the stand's sample rate).
+    name : str
+        The model's name in the design model's source.
+    sample_time_s : float or None
+        The controller's sample time [s] (default the stand's).
+    """
+    path = name
     if model.input_names != ("command_V",) or model.output_names != ("stroke_m",):
         raise DesignError(f"{path}: expected a model from command_V to stroke_m, got "
                           f"{list(model.input_names)} -> {list(model.output_names)}")
-    name = Path(path).name
     settings = model.settings
     g = params.geometry
     op = settings.get("operating_point") or {}
@@ -149,7 +174,7 @@ def design_model_from_file(path: str | Path, params: PlantParams, *,
     sys = control.ss(model.sys)
     ts = 1.0 / params.stand.sample_rate_Hz if sample_time_s is None else sample_time_s
     common = dict(params=params, operating_stroke_m=stroke, dead_zone_in_model=in_model,
-                  input_delay_s=delay, kind="identified")
+                  input_delay_s=delay, kind="identified", identified=model)
     if model.is_continuous:
         if delay > 0:
             # Discrete: the exact delayed ZOH; continuous: a second-order Pade approximation

@@ -209,8 +209,15 @@ class _BatchedStateSpace(control.StateSpace):
         return (self.C @ xr + self.D).transpose(1, 2, 0)
 
 
-def _batched(sys: control.LTI) -> _BatchedStateSpace:
-    """``sys`` as a :class:`_BatchedStateSpace` (the same matrices and sample time)."""
+def batched_system(sys: control.LTI) -> _BatchedStateSpace:
+    """``sys`` as a :class:`_BatchedStateSpace` (the same matrices and sample time), whose
+    frequency response is one batched solve: for loops evaluated thousands of times.
+
+    Parameters
+    ----------
+    sys : control.LTI
+        A state-space or transfer-function system.
+    """
     return sys if isinstance(sys, _BatchedStateSpace) else _BatchedStateSpace(control.ss(sys))
 
 
@@ -280,7 +287,7 @@ def disk_margin(loop: control.LTI, omega: np.ndarray | None = None) -> DiskMargi
     # from the response of the realisation S - 1/2 = I.feedback(L) - I/2 built here the same
     # way; it evaluates the response one dense solve per frequency, this one batched.
     eye = control.ss([], [], [], np.eye(1))
-    balanced = _batched(eye.feedback(control.ss(loop)) + 0.5 * (0.0 - 1) * eye)
+    balanced = batched_system(eye.feedback(control.ss(loop)) + 0.5 * (0.0 - 1) * eye)
 
     def inv_alpha(ws):
         mag = np.abs(_response(balanced, ws))
@@ -430,7 +437,7 @@ def _response(sys: control.LTI, w) -> np.ndarray:
     """The complex frequency response of a SISO system at the increasing frequencies ``w``
     [rad/s], shape (len(w),): ``control.frequency_response`` (exp(j w T) for a discrete
     system), with the batched evaluation of :class:`_BatchedStateSpace`."""
-    sys = _batched(sys)
+    sys = batched_system(sys)
     w = np.asarray(w, float).reshape(-1)
     x = np.exp(1j * w * sys.dt) if sys.isdtime(strict=True) else 1j * w
     return np.asarray(sys(x, squeeze=False)).reshape(-1)
@@ -451,7 +458,7 @@ def loop_response(loop: control.LTI, w) -> np.ndarray:
 def _peaks(loop: control.LTI, w: np.ndarray) -> tuple[float, float, float, float]:
     """max |S|, its frequency, max |T|, its frequency, with S = 1/(1+L), T = L/(1+L) from
     L's response on ``w`` [rad/s], each peak refined between its grid neighbours."""
-    loop = _batched(loop)
+    loop = batched_system(loop)
     lw = _response(loop, w)
     out = []
     for part in (lambda l: 1.0 / (1.0 + l), lambda l: l / (1.0 + l)):
@@ -546,8 +553,8 @@ def _analysis_loop(loop: control.StateSpace) -> control.StateSpace:
     reduced = control.ss(w.T @ a @ w, w.T @ b, c @ w, d, loop.dt)
     ts = float(loop.dt)
     z = np.exp(1j * np.logspace(-2.0, math.log10(0.999 * math.pi / ts), 12) * ts)
-    full = np.asarray(_batched(loop)(z)).reshape(-1)
-    red = np.asarray(_batched(reduced)(z)).reshape(-1)
+    full = np.asarray(batched_system(loop)(z)).reshape(-1)
+    red = np.asarray(batched_system(reduced)(z)).reshape(-1)
     big_l = np.abs(full) > 1e-3
     if np.all(np.abs(red - full)[big_l] <= 1e-6 * np.abs(full)[big_l]):
         return reduced
@@ -563,6 +570,34 @@ def _open_loop(plant_d: control.StateSpace, k_y: control.StateSpace,
     frequencies per point; a dead-beat's reference staircase has ~140 states, which
     :func:`_analysis_loop` removed again at every point with two Krylov bases)."""
     return _analysis_loop(-control.series(plant_d, k_y_reachable))
+
+
+def reachable_feedback(law: control.StateSpace, n_outputs: int = 1) -> control.StateSpace:
+    """The measurement part K_y of a law (inputs: reference, then the first ``n_outputs`` of
+    stroke, p1, p2) without the states only the reference drives: the feedback the loop sees.
+
+    Parameters
+    ----------
+    law : control.StateSpace
+        A controller's ``measurement_law()``.
+    n_outputs : int
+        Measured channels the plant provides.
+    """
+    return _reachable(law[:, 1:1 + n_outputs])
+
+
+def analysis_open_loop(plant_d: control.StateSpace, k_y: control.StateSpace) -> control.StateSpace:
+    """L = -K_y G broken at the plant input, reduced for analysis and batched (as every plant
+    point of :func:`verify_on_plant` is analysed).
+
+    Parameters
+    ----------
+    plant_d : control.StateSpace
+        The discrete plant.
+    k_y : control.StateSpace
+        The feedback, e.g. :func:`reachable_feedback` of the law.
+    """
+    return batched_system(_analysis_loop(-control.series(plant_d, k_y)))
 
 
 class _Feedback:
@@ -595,7 +630,7 @@ def _verify_point(law, plant_d: control.StateSpace, label: str, kind: str, strok
     # Negative-feedback convention: the loop broken at the plant input is L = -K_y G.
     # Batched response (one LAPACK call per frequency grid): loop_margins, the disk margin
     # and the peaks evaluate this loop some 10^4 times per point.
-    loop = _batched(_open_loop(plant_d, k_y, k_y_reachable))
+    loop = batched_system(_open_loop(plant_d, k_y, k_y_reachable))
     m = loop_margins(loop)
     w = frequency_grid(loop)
     disk = disk_margin(loop, w)

@@ -338,7 +338,7 @@ def test_figures_match_python_controls_path(params, dm, name, monkeypatch):
     controller = build_controller(name, dm)
     fast = verify_on_plant(controller, params, operating_points=pts, design_model=dm)
     with monkeypatch.context() as mp:
-        mp.setattr(verification, "_batched", lambda sys: control.StateSpace(control.ss(sys)))
+        mp.setattr(verification, "batched_system", lambda sys: control.StateSpace(control.ss(sys)))
         mp.setattr(verification, "_open_loop", lambda g, k_y, _: verification._analysis_loop(
             -control.series(g, k_y)))
         mp.setattr(verification, "_LINEAR_CACHE", OrderedDict())
