@@ -61,8 +61,13 @@ def _line(p: PointVerification) -> dict:
     return {"ls": "--", "zorder": 5} if p.kind == "design_model" else {}
 
 
+#: Points per decade of the plotted responses: the margins and peaks marked on them come from
+#: the verification's finer grid; drawn curves need fewer points (rendering is the cost).
+PLOT_POINTS_PER_DECADE = 60
+
+
 def _response(p: PointVerification) -> tuple[np.ndarray, np.ndarray]:
-    w = frequency_grid(p.loop)
+    w = frequency_grid(p.loop, n_per_decade=PLOT_POINTS_PER_DECADE)
     return w, loop_response(p.loop, w)
 
 

@@ -475,5 +475,5 @@ def plot_sequence_transient(result) -> Figure:
     ax_e.set_xlabel(TIME_LABEL)
     for ax in (ax_y, ax_e):
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        ax.legend(loc="upper right", fontsize="small")
     return fig

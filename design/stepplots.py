@@ -112,10 +112,10 @@ def plot_closed_loop(results, labels: Sequence[str] | None = None, *,
         ax.grid(True, alpha=0.3)
         ax.set_xlim(0.0, t_end)
         ax.tick_params(labelbottom=True)
-    ax_s.legend(loc="best", fontsize="small")
+    ax_s.legend(loc="upper right", fontsize="small")
     if any(labels):
         for ax in (ax_u, ax_p1, ax_p2):
-            ax.legend(loc="best", fontsize="small")
+            ax.legend(loc="upper right", fontsize="small")
     if title:
         fig.suptitle(title, fontsize="medium")
     return fig
@@ -160,5 +160,5 @@ def plot_step_overview(results: Mapping[str, object], *, t_max_s: float = 3.0,
         ax.set_xlabel(TIME_LABEL)
         ax.set_ylabel(deviation_label("stroke_m", "mm", width=28))
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize="x-small")
+        ax.legend(loc="upper right", fontsize="x-small")
     return fig

@@ -448,9 +448,9 @@ def plot_bode(frf: FrequencyResponse, models: Sequence[Any] = (), *, output: int
     ax_c.set_ylabel("coherence [-]")
     ax_c.set_ylim(0, 1.05)
     ax_c.set_xlabel("frequency f [Hz]")
-    ax_m.legend(loc="best", fontsize="small")
+    ax_m.legend(loc="lower left", fontsize="small")
     if len(ax_p.get_lines()) > 1:
-        ax_p.legend(loc="best", fontsize="small")
+        ax_p.legend(loc="lower left", fontsize="small")
     for ax in (ax_m, ax_p, ax_c):
         ax.grid(True, which="both", alpha=0.3)
     ax_m.set_title(f"FRF ({ch.method.upper()}, {'periodic' if ch.periodic else 'Welch'}, "

@@ -341,7 +341,7 @@ def plot_compare(exp: Experiment, comparisons: Comparison | Sequence[Comparison]
                     label=f"{c.label}: {c.fit_percent[i]:.1f} % ({c.mode})")
         ax.set_ylabel(deviation_label(name, width=32) if name in detrended
                       else axis_label(name, width=32))
-        ax.legend(loc="best", fontsize="small")
+        ax.legend(loc="upper right", fontsize="small")
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel(TIME_LABEL)
     modes = sorted({c.mode for c in comps})

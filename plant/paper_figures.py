@@ -94,7 +94,7 @@ def plot_fig5(table: pd.DataFrame) -> Figure:
                                  ("pressure_2_Pa", "--", "p2 (rod side)")):
         ax_p.plot(t, quantity(column).drawn(table[column]), style, label=label)
     ax_p.set_ylabel("chamber pressure [MPa]")
-    ax_p.legend()
+    ax_p.legend(loc="upper right")
     ax_v.plot(t, table["piston_velocity_m_per_s"])
     ax_v.set_ylabel(axis_label("piston_velocity_m_per_s"))
     return fig
@@ -110,5 +110,5 @@ def plot_fig6(table: pd.DataFrame) -> Figure:
     ax_x.plot(t, table["placement_D_m"], label="placement along the arc (eq 32)")
     ax_x.plot(t, table["x_D_m"] - table["x_D_m"].iloc[0], "--", label="x_D - x_D(0) (eq 17)")
     ax_x.set_ylabel("end-point placement from the start x_D [m]")
-    ax_x.legend()
+    ax_x.legend(loc="upper right")
     return fig

@@ -116,7 +116,7 @@ def plot_step_responses(traces: Mapping[str, Sequence[tuple]], *, max_columns: i
         ax.set_ylabel(deviation_label("stroke_m", "mm", width=28))
         ax.grid(True, alpha=0.3)
         if worst is not None or many:
-            ax.legend(fontsize="x-small", loc="best")
+            ax.legend(fontsize="x-small", loc="upper right")
     for ax in axes[len(names):]:
         ax.set_axis_off()
     if worst is None and not many:
