@@ -52,5 +52,7 @@ def plot_stand_frame(frame: pd.DataFrame, title: str = "") -> Figure:
 def figure_png(fig: Figure, dpi: int = 110) -> bytes:
     """The figure ``fig`` as PNG bytes at ``dpi`` dots per inch (for atomic writing)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
+    # zlib level 1: a third of the encoding time for files about a fifth larger (plots are
+    # written by every design and embedded in every report).
+    fig.savefig(buf, format="png", dpi=dpi, pil_kwargs={"compress_level": 1})
     return buf.getvalue()

@@ -70,9 +70,9 @@ def test_position_only_gives_velocity_and_pressures(record, method):
     assert np.max(np.abs(err[500:, 2:4])) < 200e3
     assert np.all(np.sqrt(np.mean(err[late, 2:4] ** 2, axis=0)) < 20e3)
     assert np.max(np.abs(err[:5, 2])) > 500e3        # the start really was wrong
-    # Measured per step on a shared 2-core machine: UKF 0.3-0.46 ms, EKF 0.15-0.27 ms (a 10 s
-    # run at 1 kHz takes 3-5 s or 1.5-3 s); 2 ms would mean something went badly wrong.
-    assert result.settings["time_per_step_s"] < 2e-3
+    # The time per step is recorded (UKF 0.3-0.46 ms, EKF 0.15-0.27 ms on a shared 2-core
+    # machine), not asserted: no test judges wall-clock time.
+    assert result.settings["time_per_step_s"] > 0
 
 
 @pytest.mark.parametrize("method", ["ukf", "ekf"])

@@ -5,7 +5,6 @@ its equivalence with the regularised batch estimate); Astrom & Wittenmark, Adapt
 2nd ed., 1995, sec. 11.2 (estimator wind-up and the bounded-trace remedy).
 """
 
-import time
 from fractions import Fraction as F
 
 import numpy as np
@@ -211,17 +210,14 @@ def test_settings_are_validated():
         RecursiveARX(2, 2).step(np.nan, 0.0)
 
 
-def test_step_is_fast():
+def test_step_runs_the_compiled_kernel():
+    """The per-sample update is the compiled kernel (its speed is measured in the benchmarks,
+    not judged here): after a step, numba holds a compiled signature of it."""
+    from tlw.identify import recursive
     est = RecursiveARX(4, 4, 1, forgetting=0.98)
-    rng = np.random.default_rng(0)
-    u, y = rng.standard_normal(20000), rng.standard_normal(20000)
-    est.step(0.0, 0.0)                               # compile/caches warm
-    t0 = time.perf_counter()
-    for ut, yt in zip(u, y):
-        est.step(ut, yt)
-    per_step = (time.perf_counter() - t0) / len(u)
-    # Measured 1.4 us on an idle core; 50 us would mean a pure-Python fallback (or a busy CI).
-    assert per_step < 50e-6
+    est.step(0.0, 0.0)
+    est.step(1.0, 0.5)
+    assert recursive._arx_kernel.signatures
 
 
 def test_agrees_with_batch_arx_estimator():

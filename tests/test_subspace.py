@@ -6,7 +6,6 @@ estimate is exact (Theorem 2, Sec. 2.3), and with noise it is consistent; Verhae
 Automatica 30 (1994) for PO-MOESP. The true systems below are made up for the tests.
 """
 
-import time
 
 import control
 import numpy as np
@@ -185,15 +184,3 @@ def test_aic_selects_an_order_and_bad_settings_raise():
     other = exp.replace(input_names=("command_V",))
     with pytest.raises(IdentificationError, match="expected signals"):
         Subspace(2).fit([exp, other])
-
-
-def test_timing_100k_samples():
-    exp = _run(SISO, 100_000, noise=0.05, seed=2)
-    for horizon in (10, 20):
-        for bootstrap in (None, "bd"):
-            t0 = time.perf_counter()
-            est = Subspace(4, horizon=horizon, bootstrap=bootstrap).fit(exp)
-            dt = time.perf_counter() - t0
-            print(f"subspace n4sid, 100000 samples, order 4, horizon {horizon}, "
-                  f"bootstrap {bootstrap}: {dt:.3f} s")
-    assert est.order_ == 4
