@@ -17,7 +17,6 @@ classes; the MPC has its own exporter, :mod:`tlw.export.c_mpc`).
 from __future__ import annotations
 
 import copy
-import re
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +28,11 @@ from tlw.design.fastlaws import db_arrays, pid_arrays, seq_arrays, sf_arrays
 from tlw.design.pid import PID
 from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
-from tlw.export.provenance import Provenance
+from tlw.export.provenance import PRECISIONS, Provenance, check_c_target
 from tlw.plant.atomic import atomic_write_group
 
 __all__ = ["ExportError", "PRECISIONS", "FLOAT_ERROR_V", "write_controller_c", "packed_law"]
 
-PRECISIONS = ("double", "float")
 
 #: The float variant's largest command difference from the double one [V], rounded up, on the
 #: catalogue designs at 1 ms over the recorded scenarios of benchmarks/bench_c_export.py
@@ -44,7 +42,6 @@ PRECISIONS = ("double", "float")
 #: (slope 1 + width / threshold: 31 to 30,001) magnifies any difference near zero command.
 FLOAT_ERROR_V = {"pid": 0.4, "statefb": 0.7, "deadbeat": 0.6, "sequence": 0.5}
 
-_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")
 
 
 class ExportError(DesignError):
@@ -681,14 +678,7 @@ def write_controller_c(controller, out_dir, *, name: str, provenance: Provenance
     list of Path
         The header and the source.
     """
-    if not isinstance(name, str) or not _IDENTIFIER.match(name):
-        raise ExportError(f"name: expected a C identifier (a letter, then letters, digits or "
-                          f"underscores, at most 63), got {name!r}")
-    if precision not in PRECISIONS:
-        raise ExportError(f"precision: expected one of {list(PRECISIONS)}, got {precision!r}")
-    if not isinstance(provenance, Provenance):
-        raise ExportError(f"provenance: expected a tlw.export.provenance.Provenance, got "
-                          f"{type(provenance).__name__}")
+    check_c_target(name, precision, provenance, ExportError)
     kind, fp, ip, cs0 = packed_law(controller)
     limit = float(controller.command_limit_V)
     out = Path(out_dir)

@@ -36,7 +36,6 @@ translation is :data:`FLOAT_ERROR` (see there).
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +43,12 @@ import numpy as np
 from tlw.design.base import DesignError
 from tlw.design.fastloop import mpc_arrays
 from tlw.design.mpc import MPC
-from tlw.export.provenance import Provenance
+from tlw.export.provenance import PRECISIONS, Provenance, check_c_target
 from tlw.plant.atomic import atomic_write_group
 
 __all__ = ["MPCExportError", "PRECISIONS", "DOUBLE_TOLERANCES", "FLOAT_TOLERANCES", "FLOAT_ERROR",
            "write_mpc_c"]
 
-PRECISIONS = ("double", "float")
 #: The dual active-set method's tolerances (violation [sqrt of the cost], step direction,
 #: curvature): the double ones are the Python solver's; the float ones are set above float's
 #: rounding of the scaled rows (the stroke rows' bounds are 1e5-1e6 um), chosen, not tuned:
@@ -64,7 +62,6 @@ FLOAT_TOLERANCES = {"violation": 1e-3, "direction": 1e-6, "curvature": 1e-6}
 #: 86 um of the double run (5 um on the 10 mm step; IAE within 1 %). Bounds with reserve.
 FLOAT_ERROR = {"replay_command_V": 3.0, "closed_loop_stroke_m": 1e-4}
 
-_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")
 
 
 class MPCExportError(DesignError):
@@ -82,14 +79,7 @@ def _check(controller, name: str, precision: str, provenance) -> None:
     if any(k in vars(controller) for k in ("step", "_step")):
         raise MPCExportError("controller: its step is overridden on the instance; expected the "
                              "MPC's own law")
-    if not isinstance(name, str) or not _IDENTIFIER.match(name):
-        raise MPCExportError(f"name: expected a C identifier (a letter, then letters, digits or "
-                             f"'_', at most 63), got {name!r}")
-    if precision not in PRECISIONS:
-        raise MPCExportError(f"precision: expected one of {list(PRECISIONS)}, got {precision!r}")
-    if not isinstance(provenance, Provenance):
-        raise MPCExportError(f"provenance: expected a tlw.export.provenance.Provenance, got "
-                             f"{type(provenance).__name__}")
+    check_c_target(name, precision, provenance, MPCExportError)
 
 
 # ------------------------------------------------------------------------------- the arrays

@@ -5,10 +5,15 @@ version, so that a binary on the stand can be traced back to its design."""
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Provenance", "file_sha256"]
+__all__ = ["Provenance", "file_sha256", "PRECISIONS", "check_c_target"]
+
+#: The real types the generated C can use.
+PRECISIONS = ("double", "float")
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")
 
 
 def file_sha256(path: str | Path | None) -> str | None:
@@ -45,3 +50,17 @@ class Provenance:
         """``static const char PREFIX_PROVENANCE[] = "...";`` (a definition for the .c file)."""
         escaped = self.text.replace("\\", "\\\\").replace('"', '\\"')
         return f'const char {prefix}_provenance[] = "{escaped}";\n'
+
+
+def check_c_target(name, precision: str, provenance, error: type[Exception]) -> None:
+    """The arguments every C export shares: ``name`` a C identifier (prefix of every exported
+    symbol), ``precision`` one of :data:`PRECISIONS`, ``provenance`` a :class:`Provenance`;
+    raises ``error`` (the exporter's own DesignError subclass) naming the argument."""
+    if not isinstance(name, str) or not _IDENTIFIER.match(name):
+        raise error(f"name: expected a C identifier (a letter, then letters, digits or "
+                    f"underscores, at most 63), got {name!r}")
+    if precision not in PRECISIONS:
+        raise error(f"precision: expected one of {list(PRECISIONS)}, got {precision!r}")
+    if not isinstance(provenance, Provenance):
+        raise error(f"provenance: expected a tlw.export.provenance.Provenance, got "
+                    f"{type(provenance).__name__}")

@@ -239,17 +239,11 @@ def write_identification_mat(report, out: str | os.PathLike[str], *, force: bool
     JSON model file, from the :class:`~tlw.identify.workflow.IdentificationReport` ``report``;
     existing files are replaced only with ``force``. Returns the written paths."""
     from tlw.plant.atomic import atomic_write_group
-    from tlw.plant.plots import figure_png
 
-    from .validation import plot_compare, plot_residuals
+    from .workflow import validation_plots
     out = check_mat_path(out, force=force)
     variables = model_mat_variables(report.model, file_name=out.name, experiments=report.estimation)
-    stem = out.with_suffix("")
-    plots = {}
-    for i, e in enumerate(report.validation):
-        tag = f".{i + 1}" if len(report.validation) > 1 else ""
-        plots[Path(f"{stem}.compare{tag}.png")] = figure_png(plot_compare(e, report.comparisons[e.name]))
-        plots[Path(f"{stem}.residuals{tag}.png")] = figure_png(plot_residuals(report.residual_tests[e.name]))
+    plots = validation_plots(report, out)
     for path in plots:
         check_output_path(path, force=force)
     write_mat(out, variables, force=force)

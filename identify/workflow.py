@@ -359,20 +359,36 @@ def greybox_plots(fit, records, out: Path) -> dict[Path, bytes]:
     return plots
 
 
-def write_identification(report: IdentificationReport, out: Path, *, force: bool = False) -> list[str]:
-    """The model file and, beside it, the comparison and residual plots (PNG)."""
-    from tlw.plant.atomic import atomic_write_group, check_output_path
+def validation_plots(report: IdentificationReport, out: Path) -> dict[Path, bytes]:
+    """The comparison and residual plots (PNG) of each validation record, named after the
+    model file ``out`` (``<stem>.compare[.k].png``, ``<stem>.residuals[.k].png``).
+
+    Parameters
+    ----------
+    report : IdentificationReport
+        The fitted model with its comparisons and residual tests.
+    out : Path
+        The model file the plots go beside.
+    """
     from tlw.plant.plots import figure_png
 
-    from .modelfile import save_model
     from .validation import plot_compare, plot_residuals
-    out = Path(out)
-    stem = out.with_suffix("")
+    stem = Path(out).with_suffix("")
     plots = {}
     for i, e in enumerate(report.validation):
         tag = f".{i + 1}" if len(report.validation) > 1 else ""
         plots[Path(f"{stem}.compare{tag}.png")] = figure_png(plot_compare(e, report.comparisons[e.name]))
         plots[Path(f"{stem}.residuals{tag}.png")] = figure_png(plot_residuals(report.residual_tests[e.name]))
+    return plots
+
+
+def write_identification(report: IdentificationReport, out: Path, *, force: bool = False) -> list[str]:
+    """The model file and, beside it, the comparison and residual plots (PNG)."""
+    from tlw.plant.atomic import atomic_write_group, check_output_path
+
+    from .modelfile import save_model
+    out = Path(out)
+    plots = validation_plots(report, out)
     for path in (out, *plots):
         check_output_path(path, force=force)
     save_model(out, report.model, experiments=report.estimation, figures=report.figures, force=force)
