@@ -286,15 +286,14 @@ def _emit(args, payload: dict, text: str) -> None:
 
 
 def _cmd_kinematics(args) -> None:
-    from tlw.plant.kinematics import solve_kinematics
+    from tlw.plant.kinematic_equations import scalar_kinematics
     for name in ("stroke", "stroke_rate", "stroke_accel"):
         _finite("--" + name.replace("_", "-"), getattr(args, name))
     geometry = _params(args).geometry
     if not geometry.stroke_min_m <= args.stroke <= geometry.stroke_max_m:
         raise UsageError(f"--stroke: expected a stroke in [{geometry.stroke_min_m:g}, "
                          f"{geometry.stroke_max_m:g}] m (the cylinder's range), got {args.stroke:g}")
-    k = solve_kinematics(geometry, args.stroke, args.stroke_rate, args.stroke_accel)
-    data = k.to_dict()
+    data = scalar_kinematics(geometry, args.stroke, args.stroke_rate, args.stroke_accel)
     _emit(args, data, "\n".join(f"{key:>10s} = {value:.9g}" for key, value in data.items()))
 
 

@@ -23,11 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_startup", "BEFORE_KINEMATICS_CPU_S"]
+__all__ = ["bench_startup", "BEFORE_KINEMATICS_CPU_S", "TARGET_CPU_S"]
 
 # CPU time [s] of `tlw kinematics --json` on this machine before the command line imported its
 # dependencies lazily (every subcommand loaded control, scipy, pandas, matplotlib, numba ...).
 BEFORE_KINEMATICS_CPU_S = (2.5, 2.9)
+# What `tlw --help`, `--version` and `kinematics` may cost: at most 0.3 s of CPU each.
+TARGET_CPU_S = 0.3
 
 COMMANDS = {"python_pass": ["-c", "pass"],
             "python_import_numpy": ["-c", "import numpy"],
@@ -89,11 +91,12 @@ def bench_startup(repeat: int = 7) -> list[dict]:
         if name.startswith("tlw_"):
             rec["beyond_numpy_import"] = c["median"] - numpy_cpu
             rec["numpy_import"] = numpy_cpu
+            rec["target_cpu_s"] = TARGET_CPU_S
+            rec["meets_target"] = bool(c["median"] <= TARGET_CPU_S)
         if name == "tlw_kinematics_json":
             rec["before"] = {"figure_range": list(BEFORE_KINEMATICS_CPU_S),
                              "note": "before lazy imports, same machine (constant, not measured here)"}
             rec["ratio_before_over_now"] = float(np.mean(BEFORE_KINEMATICS_CPU_S)) / c["median"]
-            rec["target"] = "CPU close to numpy's import"
         records.append(rec)
     return records
 

@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import PurePath
 from typing import Any
-
-import numpy as np
 
 __all__ = ["jsonable", "dumps"]
 
@@ -26,17 +25,24 @@ def jsonable(obj: Any) -> Any:
     """``obj`` as plain JSON types (dict, list, str, int, float, bool, None)."""
     if isinstance(obj, bool) or obj is None or isinstance(obj, str):
         return obj
-    if isinstance(obj, (int, np.integer)):
+    # numpy's types are looked up only when numpy is loaded: no numpy object exists
+    # otherwise, and `tlw kinematics --json` starts without importing numpy.
+    np = sys.modules.get("numpy")
+    if np is not None and isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    elif np is not None and isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, bool):
+        return obj
+    if isinstance(obj, int):
         return int(obj)
-    if isinstance(obj, (float, np.floating)):
+    if isinstance(obj, float):
         value = float(obj)
         return value if math.isfinite(value) else None
-    if isinstance(obj, np.bool_):
-        return bool(obj)
     if isinstance(obj, Mapping):
         return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [jsonable(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
     if isinstance(obj, PurePath):
         return str(obj)
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")

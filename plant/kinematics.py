@@ -59,6 +59,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import ParameterError
+from .kinematic_equations import mechanism_motion, stroke_limits, triangle_angles
 from .params import Geometry
 from .validate import finite_array
 
@@ -193,25 +194,6 @@ class StrokeRatios(_ArrayRecord):
     dk3_dS: np.ndarray
 
 
-_GEOMETRY_FIELDS = ("l_ac_m", "l_bc_m", "l_cd_m", "tau_rad")
-
-
-def stroke_limits(geometry: Geometry) -> tuple[float, float]:
-    """Open interval ``(|l_AC - l_BC|, l_AC + l_BC)`` of strokes that close triangle ABC [m].
-
-    >>> from tlw.plant.params import load_params
-    >>> stroke_limits(load_params().geometry)
-    (1.0, 7.0)
-    """
-    # Duck-typed: under ``pytest --doctest-modules`` this package is also imported as
-    # ``plant``, so an isinstance check against one of the two Geometry classes would fail.
-    missing = [n for n in _GEOMETRY_FIELDS if not hasattr(geometry, n)]
-    if missing:
-        raise TypeError(f"geometry: expected a tlw.plant.params.Geometry, got "
-                        f"{type(geometry).__name__} without {missing}")
-    return abs(geometry.l_ac_m - geometry.l_bc_m), geometry.l_ac_m + geometry.l_bc_m
-
-
 def _checked_stroke(geometry: Geometry, stroke_m) -> np.ndarray:
     lo, hi = stroke_limits(geometry)
     s = finite_array("stroke_m", stroke_m)
@@ -222,17 +204,6 @@ def _checked_stroke(geometry: Geometry, stroke_m) -> np.ndarray:
             f"stroke_m: expected S_AB in the open interval ({lo:g}, {hi:g}) m "
             f"(|l_AC - l_BC| < S_AB < l_AC + l_BC), got {float(s[bad][0]):g} m{where}")
     return s
-
-
-def _triangle(geometry: Geometry, s: np.ndarray):
-    """Angles beta, phi (eqs 8-9), alpha1, alpha3 (eqs 6-7) for a checked stroke."""
-    l_ac, l_bc = geometry.l_ac_m, geometry.l_bc_m
-    # eq 8, eq 9 (law of cosines); clip only guards the last ulp, the stroke is checked.
-    beta = np.arccos(np.clip((s**2 + l_ac**2 - l_bc**2) / (2.0 * l_ac * s), -1.0, 1.0))
-    phi = np.arccos(np.clip((s**2 + l_bc**2 - l_ac**2) / (2.0 * l_bc * s), -1.0, 1.0))
-    alpha1 = geometry.tau_rad - beta          # eq 6
-    alpha3 = np.pi - (phi - alpha1)           # eq 7
-    return beta, phi, alpha1, alpha3
 
 
 def stroke_ratios(geometry: Geometry, stroke_m) -> StrokeRatios:
@@ -263,7 +234,7 @@ def stroke_ratios(geometry: Geometry, stroke_m) -> StrokeRatios:
     [0.3379, 0.3354]
     """
     s = _checked_stroke(geometry, stroke_m)
-    _, phi, _, _ = _triangle(geometry, s)
+    _, phi, _, _ = triangle_angles(geometry, s, np)
     sin_phi, cot_phi = np.sin(phi), np.cos(phi) / np.sin(phi)
     k1 = cot_phi / s                                  # eq 13 with S' = 1
     k3 = 1.0 / (geometry.l_bc_m * sin_phi)            # eq 14 with S' = 1
@@ -319,49 +290,4 @@ def solve_kinematics(geometry: Geometry, stroke_m, stroke_rate_m_per_s=0.0,
         raise ParameterError(
             f"stroke inputs: shapes {np.shape(s)}, {np.shape(sd)}, {np.shape(sdd)} "
             f"do not broadcast") from None
-    l_ac, l_bc, l_cd = geometry.l_ac_m, geometry.l_bc_m, geometry.l_cd_m
-    x_c = l_ac * np.cos(geometry.tau_rad)     # eq 2
-    y_c = l_ac * np.sin(geometry.tau_rad)     # eq 3
-
-    beta, phi, a1, a3 = _triangle(geometry, s)
-    c1, s1, c3, s3 = np.cos(a1), np.sin(a1), np.cos(a3), np.sin(a3)
-
-    # eq 10: B = S e1 = C - l_BC e3.
-    x_b, y_b = s * c1, s * s1
-
-    # eq 13, eq 14: eq 11 solved for (omega1, omega3), determinant S l_BC sin(a3 - a1).
-    omega1 = sd * (s1 * s3 + c1 * c3) / (s * (s1 * c3 - c1 * s3))
-    omega3 = sd / (l_bc * (c1 * s3 - s1 * c3))
-
-    # eq 11, first terms of each row: velocity of B.
-    vx_b = sd * c1 - s * omega1 * s1
-    vy_b = sd * s1 + s * omega1 * c1
-
-    # Auxiliaries under eq 16 from eq 12; `a` corrected: - l_BC omega3^2 cos(alpha3).
-    a = sdd * c1 - 2.0 * sd * omega1 * s1 - s * omega1**2 * c1 - l_bc * omega3**2 * c3
-    b = sdd * s1 + 2.0 * sd * omega1 * c1 - s * omega1**2 * s1 - l_bc * omega3**2 * s3
-    epsilon1 = (a * c3 + b * s3) / (s * (s1 * c3 - c1 * s3))       # eq 15
-    epsilon3 = (a * c1 + b * s1) / (l_bc * (c1 * s3 - s1 * c3))    # eq 16
-
-    # eq 12, the terms in S'', omega1, epsilon1 of each row: acceleration of B.
-    ax_b = sdd * c1 - 2.0 * sd * omega1 * s1 - s * omega1**2 * c1 - s * epsilon1 * s1
-    ay_b = sdd * s1 + 2.0 * sd * omega1 * c1 - s * omega1**2 * s1 + s * epsilon1 * c1
-
-    # eq 17: D = C - l_CD e3 (cos(pi - a3) = -cos a3, sin(pi - a3) = sin a3).
-    x_d = x_c + l_cd * np.cos(np.pi - a3)
-    y_d = y_c - l_cd * np.sin(np.pi - a3)
-    vx_d = l_cd * omega3 * s3                                       # eq 19
-    vy_d = -l_cd * omega3 * c3
-    ax_d = l_cd * (omega3**2 * c3 + epsilon3 * s3)                  # eq 21
-    ay_d = -l_cd * (-omega3**2 * s3 + epsilon3 * c3)
-
-    return KinematicState(
-        x_B=x_b, y_B=y_b, vx_B=vx_b, vy_B=vy_b, ax_B=ax_b, ay_B=ay_b,
-        x_C=x_c, y_C=y_c,
-        x_D=x_d, y_D=y_d, vx_D=vx_d, vy_D=vy_d, ax_D=ax_d, ay_D=ay_d,
-        alpha1=a1, alpha3=a3, beta=beta, phi=phi,
-        omega1=omega1, omega3=omega3, epsilon1=epsilon1, epsilon3=epsilon3,
-        r_D=np.hypot(x_d, y_d),                                     # eq 18
-        v_D=np.hypot(vx_d, vy_d),                                   # eq 20, = l_CD |omega3|
-        a_D=np.hypot(ax_d, ay_d),                                   # eq 22
-    )
+    return KinematicState(**mechanism_motion(geometry, s, sd, sdd, np))

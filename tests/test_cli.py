@@ -36,6 +36,25 @@ def test_kinematics_json(capsys):
     assert data["x_D"] == pytest.approx(float(k.x_D)) and data["omega3"] == pytest.approx(float(k.omega3))
 
 
+def test_kinematics_starts_without_numpy():
+    """`tlw kinematics`, `--help` and `--version` compute in plain floats: numpy's import alone
+    costs more CPU than their start-up may (the CPU figures are in the startup benchmark)."""
+    probe = ("import sys, contextlib, io\n"
+             "from tlw.cli import main\n"
+             "for argv in (['kinematics', '--stroke', '2.0', '--json'], ['--version'], ['--help']):\n"
+             "    with contextlib.redirect_stdout(io.StringIO()):\n"
+             "        try:\n"
+             "            main(argv)\n"
+             "        except SystemExit:\n"
+             "            pass\n"
+             "print(sorted(m for m in ('numpy', 'scipy', 'pandas', 'matplotlib', 'control', 'numba')\n"
+             "             if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 def test_kinematics_other_params_file(capsys, tmp_path):
     text = (resources.files("tlw.plant") / "paper.toml").read_text()
     path = tmp_path / "long.toml"

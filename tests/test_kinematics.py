@@ -19,6 +19,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from tlw.plant.errors import ParameterError
+from tlw.plant.kinematic_equations import scalar_kinematics
 from tlw.plant.fig3 import FIG3_COLUMNS, fig3_table, fig3_traverse_time_s, plot_fig3
 from tlw.plant.kinematics import (KinematicState, solve_kinematics, stroke_limits,
                                   stroke_ratios)
@@ -268,6 +269,31 @@ def test_k3_couples_power_consistently():
     r = stroke_ratios(PAPER, 2.3)
     force_n = 1.0e4
     assert float(force_n / r.k3 * st.omega3) == pytest.approx(force_n * 0.25, rel=1e-14)
+
+
+# --- the scalar path (plain floats, no numpy) ----------------------------------------------
+
+def test_scalar_kinematics_equals_the_array_path(case):
+    g, s0, amp = case
+    s, sd, sdd = _trajectory(s0, amp, T_S)
+    arrays = solve_kinematics(g, s, sd, sdd)
+    for i in range(0, len(T_S), 5):
+        state = scalar_kinematics(g, float(s[i]), float(sd[i]), float(sdd[i]))
+        assert set(state) == {f.name for f in dataclasses.fields(KinematicState)}
+        for name, value in state.items():
+            assert type(value) is float
+            # The same expressions on IEEE doubles: libm and numpy's loops may differ by an ulp.
+            assert value == pytest.approx(float(getattr(arrays, name)[i]), rel=1e-13, abs=1e-13)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"stroke_m": 7.0}, r"open interval \(1, 7\) m"),
+    ({"stroke_m": math.nan}, "stroke_m: expected a finite value"),
+    ({"stroke_rate_m_per_s": math.inf}, "stroke_rate_m_per_s: expected a finite value"),
+    ({"stroke_accel_m_per_s2": "fast"}, "stroke_accel_m_per_s2: expected a real number")])
+def test_scalar_kinematics_refuses_what_the_array_path_refuses(kw, match):
+    with pytest.raises(ParameterError, match=match):
+        scalar_kinematics(PAPER, **{"stroke_m": 2.5, **kw})
 
 
 # --- validation, immutability, exports -----------------------------------------------------
