@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import numpy as np
@@ -18,6 +17,7 @@ from tlw.design.base import MEASURED, DesignError
 from tlw.design.metrics import StepMetrics, step_metrics
 from tlw.design.stepplots import plot_closed_loop
 from tlw.plant.layout import STATE_NAMES
+from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.measurement import ENCODER_STREAM, noise_stream
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
@@ -194,7 +194,7 @@ class ClosedLoopResult:
         for f in fields(self):
             if f.name != "settings":
                 object.__setattr__(self, f.name, readonly(getattr(self, f.name)))
-        object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+        object.__setattr__(self, "settings", FrozenMapping(dict(self.settings)))
 
     def __reduce__(self):          # mappingproxy does not pickle; rebuild from plain values
         return (ClosedLoopResult, (self.time_s, self.reference_m, self.stroke_m, self.measured,

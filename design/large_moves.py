@@ -14,7 +14,6 @@ Run ``python -m tlw.design.large_moves`` for the table of the MPC, LQR and PI de
 from __future__ import annotations
 
 import math
-from types import MappingProxyType
 from typing import Iterable, Mapping
 
 import numpy as np
@@ -26,13 +25,14 @@ from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import ClosedLoopResult, Scenario, run_closed_loop
 from tlw.design.verdict import judge
 from tlw.plant.params import PlantParams, load_params
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["LARGE_MOVES", "POSITION_BAND_M", "STEP_TIME_S", "DURATION_S", "COLUMNS",
            "move_figures", "run_large_moves"]
 
 #: The moves by name: (start, target) strokes [m] on the paper's 1.4-2.6 m stroke, from
 #: mid-stroke: two large steps, and moves to 20 mm from either end.
-LARGE_MOVES: Mapping[str, tuple[float, float]] = MappingProxyType({
+LARGE_MOVES: Mapping[str, tuple[float, float]] = FrozenMapping({
     "step 0.3 m": (2.0, 2.3),
     "step 0.55 m": (2.0, 2.55),
     "to 20 mm from the top end": (2.0, 2.58),

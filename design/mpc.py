@@ -62,7 +62,6 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import asdict, dataclass
-from types import MappingProxyType
 from typing import Any
 
 import control
@@ -77,6 +76,7 @@ from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matr
                                solve_dual_active_set, target_map)
 from tlw.design.plant_model import DesignModel
 from tlw.plant.validate import positive
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["MPC", "KalmanSettings", "MoveLimits", "plant_move_limits",
            "valve_rate_limit_V_per_sample", "OwnMargins", "own_margins", "margin_tuned",
@@ -87,14 +87,14 @@ SOLVERS = ("active-set", "osqp-direct", "cvxpy")
 #: Settings of the direct OSQP path (any can be overridden with ``solver_settings``).
 # Read-only: they are the defaults of every MPC built later (a solver's options pass through to
 # it by name, so a mapping, not a dataclass).
-OSQP_SETTINGS = MappingProxyType({"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000,
+OSQP_SETTINGS = FrozenMapping({"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 10000,
                                   "polishing": True, "polish_refine_iter": 5, "verbose": False,
                                   "check_termination": 5})
 #: Settings of the cvxpy path: solver and its options.
-CVXPY_SETTINGS = MappingProxyType({"solver": "CLARABEL", "tol_gap_abs": 1e-10,
+CVXPY_SETTINGS = FrozenMapping({"solver": "CLARABEL", "tol_gap_abs": 1e-10,
                                    "tol_gap_rel": 1e-10, "tol_feas": 1e-10})
 #: Settings of the dense dual active-set path.
-ACTIVE_SET_SETTINGS = MappingProxyType({"max_iter": 200})
+ACTIVE_SET_SETTINGS = FrozenMapping({"max_iter": 200})
 _LOOKAHEAD_STRIDE = 5    # stroke rows of the look-ahead: every 5th sample
 _OSQP_STATUS = {1: "solved", 2: "solved_inaccurate"}
 _ACTIVE_SET_STATUS = {0: "solved", 1: "primal infeasible", 2: "maximum iterations reached"}
@@ -334,7 +334,7 @@ class MPC(Controller):
         given = dict(solver_settings or {})
         if solver == "cvxpy" and given.get("solver", "CLARABEL") != "CLARABEL":
             base = {}                      # another cvxpy solver: only the options given
-        self.solver_settings = MappingProxyType({**base, **given})
+        self.solver_settings = FrozenMapping({**base, **given})
         self.design_source = design_model.source
         self.design_model = design_model
         self._build(design_model)
@@ -735,7 +735,7 @@ class MPC(Controller):
 #: the loop): the plant verification's targets (6 dB, 30 deg, 0.4) with reserve for what the
 #: design model does not see (an identified model's error: designed from the hold model the
 #: stand's records give, the loop on the plant's own holding linearisation has 0.6 dB less).
-MARGIN_RESERVE = MappingProxyType({"gain_margin_dB": 7.0, "phase_margin_deg": 33.0,
+MARGIN_RESERVE = FrozenMapping({"gain_margin_dB": 7.0, "phase_margin_deg": 33.0,
                                    "disk_margin": 0.58})
 #: The input weights R_input [1/V^2] :func:`margin_tuned` tries, fastest first: from the MPC's
 #: default up two decades, ten steps a decade.

@@ -20,7 +20,6 @@ import hashlib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -28,6 +27,7 @@ import pandas as pd
 
 from tlw.plant.standdata import StandData, read_stand_csv
 from tlw.plant.errors import TlwError
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["Experiment", "IdentificationError", "read_experiments", "file_sha256",
            "check_same_signals", "integer_setting"]
@@ -110,7 +110,7 @@ class Experiment:
             if len(names) != arr.shape[1]:
                 raise IdentificationError(f"{attr}: expected {arr.shape[1]} names, got {list(names)}")
             object.__setattr__(self, attr, names)
-        object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
+        object.__setattr__(self, "metadata", FrozenMapping(dict(self.metadata)))
 
     # ------------------------------------------------------------------ constructors
     @classmethod

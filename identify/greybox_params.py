@@ -22,7 +22,6 @@ one value ``v`` [SI]; every field it drives is set to ``coef * v``:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import MappingProxyType
 
 import numpy as np
 
@@ -30,6 +29,7 @@ from tlw.identify.experiment import IdentificationError
 from tlw.plant import layout as L
 from tlw.plant.kinematics import stroke_ratios
 from tlw.plant.params import PlantParams
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["FREE_PARAMETERS", "FreeParameter", "resolve_free", "apply_to_params",
            "apply_to_vector"]
@@ -43,7 +43,7 @@ _MASS = ("cylinder", "piston_mass_kg", L.P_M_PISTON)
 _INERTIA = ("link", "inertia_kg_m2", L.P_I_LINK)
 
 #: short name -> (unit, the (section, key, slot) fields it drives, description)
-FREE_PARAMETERS = MappingProxyType({
+FREE_PARAMETERS = FrozenMapping({
     **{f"open_resistance_{i}": (_R, (_OPEN[i],), f"full-opening resistance R_{i} of valve edge {i}")
        for i in range(1, 5)},
     "extend": (_R, (_OPEN[1], _OPEN[4]), "R_1 with R_4 tied (P->A, B->T: extension)"),

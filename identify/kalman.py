@@ -32,7 +32,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import numpy as np
@@ -47,6 +46,7 @@ from tlw.plant.layout import (N_STATES, P_F_COULOMB, P_F_EXT, P_M_PAYLOAD, P_R_S
 from tlw.plant.operating import steady_state
 from tlw.plant.params import PlantParams
 from tlw.plant.standdata import StandData
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["PlantStateEstimator", "EstimationResult", "EstimationError", "ESTIMABLE",
            "MEASURABLE", "DEFAULT_PROCESS_NOISE", "DEFAULT_INITIAL_STD"]
@@ -57,7 +57,7 @@ class EstimationError(IdentificationError):
 
 
 #: Parameters that can be estimated: name -> (slot, scale, lower bound).
-ESTIMABLE: Mapping[str, tuple[int, float, float]] = MappingProxyType({
+ESTIMABLE: Mapping[str, tuple[int, float, float]] = FrozenMapping({
     "payload_kg": (P_M_PAYLOAD, 100.0, 0.0),
     "coulomb_friction_N": (P_F_COULOMB, 100.0, 0.0),
     "viscous_friction_N_s_per_m": (P_R_S, 1000.0, 0.0),
@@ -65,19 +65,19 @@ ESTIMABLE: Mapping[str, tuple[int, float, float]] = MappingProxyType({
     "gravity_moment_N_m": (P_SE_G, 1000.0, -math.inf),
 })
 #: Measurable channels: stand column -> index in the plant state.
-MEASURABLE: Mapping[str, int] = MappingProxyType({"stroke_m": 0, "pressure_1_Pa": 2, "pressure_2_Pa": 3})
+MEASURABLE: Mapping[str, int] = FrozenMapping({"stroke_m": 0, "pressure_1_Pa": 2, "pressure_2_Pa": 3})
 _SCALE = dict(zip(STATE_NAMES, (1e-3, 1e-2, 1e6, 1e6, 0.1, 10.0)))
 #: Process noise, standard deviation per sample of each state's random increment. Chosen for
 #: a model that is right to a few per cent: 1e-4 m/s a sample is 0.1 m/s^2 of unexplained
 #: acceleration (about 50 N on the ~500 kg reduced mass), 2 kPa a sample is a flow error of
 #: 6e-6 m^3/s (0.35 l/min) on C = 2.9e-12 m^3/Pa.
-DEFAULT_PROCESS_NOISE: Mapping[str, float] = MappingProxyType({
+DEFAULT_PROCESS_NOISE: Mapping[str, float] = FrozenMapping({
     "stroke_m": 1e-8, "stroke_rate_m_per_s": 1e-4, "pressure_1_Pa": 2e3, "pressure_2_Pa": 2e3,
     "spool_opening": 1e-3, "spool_rate_per_s": 1.0, "payload_kg": 0.5,
     "coulomb_friction_N": 2.0, "viscous_friction_N_s_per_m": 5.0, "external_force_N": 5.0,
     "gravity_moment_N_m": 5.0})
 #: Default initial standard deviations (diagonal of P0) [units of each state].
-DEFAULT_INITIAL_STD: Mapping[str, float] = MappingProxyType({
+DEFAULT_INITIAL_STD: Mapping[str, float] = FrozenMapping({
     "stroke_m": 1e-5, "stroke_rate_m_per_s": 1e-2, "pressure_1_Pa": 1e6, "pressure_2_Pa": 1e6,
     "spool_opening": 0.05, "spool_rate_per_s": 5.0, "payload_kg": 200.0,
     "coulomb_friction_N": 300.0, "viscous_friction_N_s_per_m": 1000.0,
@@ -137,7 +137,7 @@ class EstimationResult:
             a = np.array(getattr(self, name), dtype=float)
             a.flags.writeable = False
             object.__setattr__(self, name, a)
-        object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+        object.__setattr__(self, "settings", FrozenMapping(dict(self.settings)))
         object.__setattr__(self, "state_names", tuple(self.state_names))
         object.__setattr__(self, "measured", tuple(self.measured))
 

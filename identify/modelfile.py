@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
 import control
@@ -39,6 +38,7 @@ from tlw.plant.params import PlantParams, params_from_dict, params_to_dict
 
 from .experiment import Experiment, IdentificationError
 from .models import LinearModel
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["FORMAT", "VERSION", "ModelFileError", "GreyBoxModel", "save_model", "load_model",
            "model_to_dict", "model_from_dict"]
@@ -83,7 +83,7 @@ class GreyBoxModel:
         corr.flags.writeable = False
         object.__setattr__(self, "correlation", corr)
         for name in ("estimates", "std_errors", "settings"):
-            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+            object.__setattr__(self, name, FrozenMapping(dict(getattr(self, name))))
 
 
 def _version() -> str:

@@ -22,12 +22,12 @@ is estimated by least squares from the data (as MATLAB's ``compare`` does by def
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import control
 import numpy as np
 
+from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.frozen_systems import read_only_system
 
 from .experiment import Experiment, IdentificationError
@@ -151,7 +151,7 @@ class LinearModel:
     def __post_init__(self) -> None:
         for name in ("K", "parameters", "covariance", "noise_variance"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
-        object.__setattr__(self, "settings", MappingProxyType(dict(self.settings)))
+        object.__setattr__(self, "settings", FrozenMapping(dict(self.settings)))
         object.__setattr__(self, "sys", read_only_system(self.sys))
         object.__setattr__(self, "input_names", tuple(self.input_names))
         object.__setattr__(self, "output_names", tuple(self.output_names))

@@ -14,7 +14,6 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -22,6 +21,7 @@ import numpy as np
 from tlw.plant.params import PlantParams
 
 from .experiment import Experiment, IdentificationError
+from tlw.plant.frozen_mapping import FrozenMapping
 
 __all__ = ["STRUCTURES", "IdentificationReport", "identify_experiments", "parse_order", "greybox_plots"]
 
@@ -90,7 +90,7 @@ class IdentificationReport:
 
 def _frozen(value):
     if isinstance(value, Mapping):
-        return MappingProxyType({k: _frozen(v) for k, v in value.items()})
+        return FrozenMapping({k: _frozen(v) for k, v in value.items()})
     if isinstance(value, list | tuple):
         return tuple(_frozen(v) for v in value)
     return value

@@ -17,7 +17,6 @@ raw column name. A column the table does not know is named from its unit suffix
 from __future__ import annotations
 
 import textwrap
-import types
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -25,6 +24,7 @@ import numpy as np
 
 from .errors import StandDataError
 from .units import UNIT_SUFFIXES, column_unit
+from .frozen_mapping import FrozenMapping
 
 __all__ = ["Quantity", "QUANTITIES", "TIME_LABEL", "quantity", "axis_label", "deviation_label"]
 
@@ -65,7 +65,7 @@ def _q(name: str, unit: str, scale: float = 1.0, deviation_name: str = "") -> Qu
 
 
 #: The workbench's columns and how their axes are named (see the module docstring).
-QUANTITIES: Mapping[str, Quantity] = types.MappingProxyType({
+QUANTITIES: Mapping[str, Quantity] = FrozenMapping({
     "time_s": _q("time t", "s", deviation_name="time"),
     "command_V": _q("valve command u", "V", deviation_name="valve command"),
     "stroke_m": _q("stroke S_AB", "m", deviation_name="stroke"),

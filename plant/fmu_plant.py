@@ -44,12 +44,12 @@ import shutil
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Mapping
 
 from tlw.plant.errors import TlwError
 from tlw.plant.layout import PARAMETER_ENCODINGS, PARAMETER_FIELDS
 from tlw.plant.params import PlantParams, load_params, params_to_dict
+from .frozen_mapping import FrozenMapping
 
 __all__ = ["FmuPlantError", "Signal", "FmuMap", "FmuPlant", "INPUTS", "OUTPUTS",
            "DEFAULT_MAP", "MARGINS_NOTE", "load_fmu_map", "unmapped_changes"]
@@ -98,7 +98,7 @@ class FmuMap:
 
     def __post_init__(self) -> None:
         for name in ("inputs", "outputs", "parameters"):
-            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+            object.__setattr__(self, name, FrozenMapping(dict(getattr(self, name))))
         where = f"FMU map {self.source}"
         for group, allowed in (("inputs", INPUTS), ("outputs", OUTPUTS)):
             table = getattr(self, group)

@@ -52,7 +52,17 @@ def stroke_limits(geometry: Geometry) -> tuple[float, float]:
 
 
 def triangle_angles(geometry, s, xp):
-    """Angles beta, phi (eqs 8-9), alpha1, alpha3 (eqs 6-7) [rad] for a checked stroke [m]."""
+    """Angles beta, phi (eqs 8-9), alpha1, alpha3 (eqs 6-7) [rad] for a checked stroke.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        Link lengths [m] and the angle tau [rad].
+    s : float or ndarray
+        Cylinder length S_AB [m], already checked to close triangle ABC.
+    xp : module or namespace
+        ``numpy`` for arrays, :data:`SCALAR_MATH` for floats.
+    """
     l_ac, l_bc = geometry.l_ac_m, geometry.l_bc_m
     # eq 8, eq 9 (law of cosines); clip only guards the last ulp, the stroke is checked.
     beta = xp.arccos(xp.clip((s**2 + l_ac**2 - l_bc**2) / (2.0 * l_ac * s), -1.0, 1.0))
@@ -63,11 +73,17 @@ def triangle_angles(geometry, s, xp):
 
 
 def mechanism_motion(geometry, s, sd, sdd, xp) -> dict:
-    """Positions, velocities and accelerations of B, C and D and the link angles, by name.
+    """Positions, velocities and accelerations of B, C and D and the link angles, by name
+    (the names and units of :class:`tlw.plant.kinematics.KinematicState`).
 
-    ``s``, ``sd``, ``sdd`` are the checked stroke [m], its rate [m/s] and acceleration
-    [m/s^2], of one shape; the names and units are those of
-    :class:`tlw.plant.kinematics.KinematicState`.
+    Parameters
+    ----------
+    geometry : Geometry
+        Link lengths [m] and the angle tau [rad].
+    s, sd, sdd : float or ndarray
+        The checked stroke [m], its rate [m/s] and its acceleration [m/s^2], of one shape.
+    xp : module or namespace
+        ``numpy`` for arrays, :data:`SCALAR_MATH` for floats.
     """
     l_ac, l_bc, l_cd = geometry.l_ac_m, geometry.l_bc_m, geometry.l_cd_m
     x_c = l_ac * xp.cos(geometry.tau_rad)     # eq 2
@@ -121,8 +137,19 @@ def scalar_kinematics(geometry, stroke_m: float, stroke_rate_m_per_s: float = 0.
                       stroke_accel_m_per_s2: float = 0.0) -> dict[str, float]:
     """One mechanism state in plain floats, keyed as :class:`KinematicState`'s fields.
 
-    Raises :class:`ParameterError` for a non-finite input or a stroke outside the open
-    interval ``(|l_AC - l_BC|, l_AC + l_BC)`` that closes triangle ABC.
+    Parameters
+    ----------
+    geometry : Geometry
+        Link lengths [m] and the angle tau [rad].
+    stroke_m : float
+        Cylinder length S_AB [m], in ``(|l_AC - l_BC|, l_AC + l_BC)``.
+    stroke_rate_m_per_s, stroke_accel_m_per_s2 : float, optional
+        Piston velocity [m/s] and acceleration [m/s^2] (eqs 4-5). Default 0.
+
+    Raises
+    ------
+    ParameterError
+        For a non-finite input or a stroke outside the open interval.
     """
     values = {}
     for name, value in (("stroke_m", stroke_m), ("stroke_rate_m_per_s", stroke_rate_m_per_s),

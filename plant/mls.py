@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from types import MappingProxyType
 from typing import Mapping
 
 import numpy as np
+from .frozen_mapping import FrozenMapping
 
 __all__ = ["MLS_TAPS", "mls_bits"]
 
@@ -15,7 +15,7 @@ __all__ = ["MLS_TAPS", "mls_bits"]
 #: Table 3. XAPP052 uses XNOR feedback; XOR feedback with the same taps has the same
 #: (primitive) characteristic polynomial and locks up in the all-zero state instead of the
 #: all-one state. ``tests/test_signals.py`` checks primitivity of every entry algebraically.
-MLS_TAPS: Mapping[int, tuple[int, ...]] = MappingProxyType({
+MLS_TAPS: Mapping[int, tuple[int, ...]] = FrozenMapping({
     2: (2, 1), 3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4),
     9: (9, 5), 10: (10, 7), 11: (11, 9), 12: (12, 6, 4, 1), 13: (13, 4, 3, 1),
     14: (14, 5, 3, 1), 15: (15, 14), 16: (16, 15, 13, 4), 17: (17, 14), 18: (18, 11),

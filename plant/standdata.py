@@ -36,7 +36,6 @@ import csv
 import json
 import os
 import re
-import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ from .standdata_checks import (
     _parse, _rate_from_metadata, _thaw,
 )
 from .units import UNIT_SUFFIXES, UNITS, ColumnMapping, column_unit  # re-exported
+from .frozen_mapping import FrozenMapping
 
 __all__ = [
     "FORMAT_NAME", "FORMAT_VERSION", "STANDARD_COLUMNS", "UNIT_SUFFIXES", "UNITS",
@@ -67,7 +67,7 @@ _METADATA_PREFIX = "# metadata:"
 _HEADER_LINE = 3            # line number of the column names in a tlw file
 
 #: The standard columns and what they hold; only ``time_s`` is required.
-STANDARD_COLUMNS: Mapping[str, str] = types.MappingProxyType({
+STANDARD_COLUMNS: Mapping[str, str] = FrozenMapping({
     "time_s": "time since the start of the record [s] (required, strictly increasing)",
     "command_V": "valve command voltage [V]",
     "supply_pressure_Pa": "supply pressure [Pa]",
@@ -151,7 +151,7 @@ class StandData:
         values, rate, _ = _check_samples(values, _FramePlaces(names), rate,
                                          rtol=_DEFAULT_RTOL, resample=None)
         if "sample_rate_Hz" not in metadata:
-            metadata = types.MappingProxyType({"sample_rate_Hz": rate, **metadata})
+            metadata = FrozenMapping({"sample_rate_Hz": rate, **metadata})
         object.__setattr__(self, "frame", _readonly_frame(values, names))
         object.__setattr__(self, "metadata", metadata)
         if self.source is not None:

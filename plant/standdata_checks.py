@@ -14,7 +14,6 @@ import csv
 import json
 import math
 import re
-import types
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ import pandas as pd
 
 from .errors import StandDataError
 from .units import suffix_expectation, suffix_unit
+from .frozen_mapping import FrozenMapping
 
 __all__: list[str] = []     # internal to tlw.plant.standdata
 
@@ -73,7 +73,7 @@ def _freeze(value: Any, where: str) -> Any:
             if not isinstance(key, str):
                 raise StandDataError(f"{where}: expected str keys, got {key!r}")
             out[key] = _freeze(item, f"{where}[{key!r}]")
-        return types.MappingProxyType(out)
+        return FrozenMapping(out)
     if isinstance(value, (list, tuple)):
         return tuple(_freeze(item, f"{where}[{i}]") for i, item in enumerate(value))
     if isinstance(value, np.ndarray):

@@ -17,18 +17,18 @@ import math
 import os
 import re
 import tomllib
-import types
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import StandDataError
+from .frozen_mapping import FrozenMapping
 
 __all__ = ["UNIT_SUFFIXES", "UNITS", "ColumnMapping", "column_unit"]
 
 #: Column-name suffixes and the SI unit each stands for; every column name ends in one.
-UNIT_SUFFIXES: Mapping[str, str] = types.MappingProxyType({
+UNIT_SUFFIXES: Mapping[str, str] = FrozenMapping({
     "s": "s", "Hz": "Hz", "V": "V", "A": "A", "Pa": "Pa", "Pa_per_s": "Pa/s",
     "m": "m", "m_per_s": "m/s", "m_per_s2": "m/s^2", "m2": "m^2", "m3": "m^3",
     "m3_per_s": "m^3/s", "rad": "rad", "rad_per_s": "rad/s", "rad_per_s2": "rad/s^2",
@@ -39,7 +39,7 @@ UNIT_SUFFIXES: Mapping[str, str] = types.MappingProxyType({
 _LBF_N = 0.45359237 * 9.80665          # pound-force, exact by definition [N]
 
 #: Units a foreign CSV may use: unit -> (SI unit, factor to SI).
-UNITS: Mapping[str, tuple[str, float]] = types.MappingProxyType({
+UNITS: Mapping[str, tuple[str, float]] = FrozenMapping({
     "s": ("s", 1.0), "ms": ("s", 1e-3), "us": ("s", 1e-6), "\u00b5s": ("s", 1e-6),
     "\u03bcs": ("s", 1e-6), "min": ("s", 60.0), "h": ("s", 3600.0),
     "Pa": ("Pa", 1.0), "hPa": ("Pa", 1e2), "kPa": ("Pa", 1e3), "MPa": ("Pa", 1e6),
@@ -226,7 +226,7 @@ class ColumnMapping:
         except (LookupError, TypeError):
             raise StandDataError(f"mapping encoding: expected a text encoding such as "
                                  f"'utf-8', got {self.encoding!r}") from None
-        object.__setattr__(self, "columns", types.MappingProxyType(columns))
+        object.__setattr__(self, "columns", FrozenMapping(columns))
         object.__setattr__(self, "_entries", tuple(entries))
 
     @property

@@ -29,7 +29,6 @@ import itertools
 import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import numpy as np
@@ -39,6 +38,7 @@ from tlw.design.evaluate import DEFAULT_SCENARIO
 from tlw.design.runner import Scenario
 from tlw.design.sweeps import load_mass_variants
 from tlw.identify.greybox_params import apply_to_params, resolve_free
+from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.limits import read_toml
 from tlw.plant.params import PlantParams
 
@@ -62,7 +62,7 @@ MAX_VARIED = 6
 #: closed-loop run per controller on the nonlinear plant, about a second each.
 MAX_SCENARIOS = 100_000
 #: Ranges of a definition that names none: 2**5 = 32 corners.
-DEFAULT_RANGES = MappingProxyType({
+DEFAULT_RANGES = FrozenMapping({
     "mass_factor": (0.5, 2.0), "external_force_N": (-1000.0, 1000.0),
     "supply_factor": (0.9, 1.1), "friction_factor": (0.5, 2.0), "noise_scale": (0.5, 2.0)})
 _EXCLUSIVE = (("supply_pressure_Pa", "supply_factor"), ("coulomb_friction_N", "friction_factor"),
@@ -175,13 +175,13 @@ class StudyDefinition:
         if len(varied) > MAX_VARIED:
             raise StudyError(f"ranges: expected at most {MAX_VARIED} varied quantities "
                              f"(2**{MAX_VARIED} corners), got {len(varied)}: {varied}")
-        object.__setattr__(self, "ranges", MappingProxyType({k: ranges[k] for k in RANGE_KEYS if k in ranges}))
+        object.__setattr__(self, "ranges", FrozenMapping({k: ranges[k] for k in RANGE_KEYS if k in ranges}))
         grid = {}
         for key, n in dict(self.grid).items():
             if key not in ranges:
                 raise StudyError(f"grid.{key}: expected a quantity with a range, got none for {key!r}")
             grid[key] = _count(f"grid.{key}", n, 2)
-        object.__setattr__(self, "grid", MappingProxyType(grid))
+        object.__setattr__(self, "grid", FrozenMapping(grid))
         object.__setattr__(self, "n_montecarlo", _count("n_montecarlo", self.n_montecarlo, 0))
         n_grid = 1
         for n in grid.values():
@@ -273,8 +273,8 @@ class ScenarioSpec:
     identified: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "values", MappingProxyType(dict(self.values)))
-        object.__setattr__(self, "identified", MappingProxyType(dict(self.identified)))
+        object.__setattr__(self, "values", FrozenMapping(dict(self.values)))
+        object.__setattr__(self, "identified", FrozenMapping(dict(self.identified)))
 
     def __reduce__(self):          # mappingproxy does not pickle; rebuild from plain dicts
         return (ScenarioSpec, (self.scenario_id, self.kind, dict(self.values), self.seed,

@@ -35,19 +35,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import pandas as pd
 
 from tlw.plant.errors import TlwError
+from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.limits import read_toml
 from .verdicts import FAILURE_KINDS, STATUSES, failure_kind, verdict_counts
 
 __all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecResult"]
 
 #: run limit -> (runs column, "max" | "min", unit)
-RUN_LIMITS = MappingProxyType({
+RUN_LIMITS = FrozenMapping({
     "max_abs_offset_m": ("abs_offset_m", "max", "m"),
     "max_overshoot_pct": ("overshoot_pct", "max", "%"),
     "max_rise_time_s": ("rise_time_s", "max", "s"),
@@ -58,7 +58,7 @@ RUN_LIMITS = MappingProxyType({
     "max_saturation_time_s": ("saturation_time_s", "max", "s"),
 })
 #: margin limit -> (margins key, "max" | "min", unit)
-MARGIN_LIMITS = MappingProxyType({
+MARGIN_LIMITS = FrozenMapping({
     "min_phase_margin_deg": ("phase_margin_deg", "min", "deg"),
     "min_gain_margin_dB": ("gain_margin_dB", "min", "dB"),
     "min_delay_margin_s": ("delay_margin_s", "min", "s"),
@@ -116,7 +116,7 @@ class Specification:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise SpecError(f"limits.{key}: expected a finite number, got {value!r}")
             out[key] = float(value)
-        object.__setattr__(self, "limits", MappingProxyType(out))
+        object.__setattr__(self, "limits", FrozenMapping(out))
         for key in ("name", "description"):
             if not isinstance(getattr(self, key), str):
                 raise SpecError(f"{key}: expected a string, got {getattr(self, key)!r}")

@@ -28,7 +28,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Mapping
 
 import cloudpickle
@@ -42,6 +41,7 @@ from tlw.design.evaluate import controller_margins
 from tlw.design.verification import verify_on_plant
 from tlw.design.plant_model import DesignModel, design_model_from_plant
 from tlw.design.verdict import judge
+from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.fmu_plant import MARGINS_NOTE as FMU_MARGINS_NOTE, FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import remove_stale_temporaries
@@ -164,7 +164,7 @@ class StudyResult:
             raise StudyError(f"runs: expected the columns {missing}")
         for name in ("traces", "margins", "settings", "worst", "worst_records",
                      "plant_verification"):
-            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+            object.__setattr__(self, name, FrozenMapping(dict(getattr(self, name))))
 
     @property
     def controllers(self) -> tuple[str, ...]:

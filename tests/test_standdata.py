@@ -3,7 +3,7 @@ foreign CSVs through a mapping, safe writing."""
 
 import math
 import re
-import types
+from tlw.plant.frozen_mapping import FrozenMapping
 from pathlib import Path
 
 import numpy as np
@@ -662,7 +662,7 @@ def test_column_unit():
 
 def test_public_names():
     assert set(standdata.__all__) <= set(dir(standdata))
-    assert isinstance(STANDARD_COLUMNS, types.MappingProxyType)
+    assert isinstance(STANDARD_COLUMNS, FrozenMapping)
 
 
 def test_windows_line_ends(tmp_path, data):
