@@ -286,14 +286,14 @@ def _emit(args, payload: dict, text: str) -> None:
 
 
 def _cmd_kinematics(args) -> None:
-    from tlw.plant.kinematic_equations import scalar_kinematics
+    from tlw.plant.kinematic_equations import scalar_kinematics, with_units
     for name in ("stroke", "stroke_rate", "stroke_accel"):
         _finite("--" + name.replace("_", "-"), getattr(args, name))
     geometry = _params(args).geometry
     if not geometry.stroke_min_m <= args.stroke <= geometry.stroke_max_m:
         raise UsageError(f"--stroke: expected a stroke in [{geometry.stroke_min_m:g}, "
                          f"{geometry.stroke_max_m:g}] m (the cylinder's range), got {args.stroke:g}")
-    data = scalar_kinematics(geometry, args.stroke, args.stroke_rate, args.stroke_accel)
+    data = with_units(scalar_kinematics(geometry, args.stroke, args.stroke_rate, args.stroke_accel))
     _emit(args, data, "\n".join(f"{key:>10s} = {value:.9g}" for key, value in data.items()))
 
 

@@ -46,7 +46,7 @@ def _plot_sweep(evaluations) -> Figure:
             sweep = evaluations[name].mass_sweep
             failed = ~sweep["passed"].astype(bool).to_numpy()
             x = sweep["mass_factor"].to_numpy(float)
-            for ax, key in zip(row, ("iae", "overshoot_pct")):
+            for ax, key in zip(row, ("iae_m_s", "overshoot_percent")):
                 y = pd.to_numeric(sweep[key], errors="coerce").to_numpy(float)
                 ax.plot(x, y, "o-", color=f"C{i}", ms=3, lw=1.0, label=name)
                 if failed.any():
@@ -91,7 +91,7 @@ def _fmt(value, scale=1.0, spec=".3f", none="-") -> str:
 def _nominal_line(name: str, ev) -> str:
     m, v = ev.nominal_metrics, ev.nominal_verdict
     verdict = "PASS" if ev.passed else "FAIL"
-    return (f"  {name:9s} {verdict}  nominal: {v.summary()}  (IAE {m['iae']:.3e} m s; "
+    return (f"  {name:9s} {verdict}  nominal: {v.summary()}  (IAE {m['iae_m_s']:.3e} m s; "
             f"{sum(~ev.mass_sweep['passed'].astype(bool))}/{len(ev.mass_sweep)} mass-sweep and "
             f"{sum(~ev.force_sweep['passed'].astype(bool))}/{len(ev.force_sweep)} force runs failed)")
 
@@ -140,7 +140,7 @@ def controller_figures(name: str, ev) -> dict[str, bytes]:
     out = {}
     if ev.plant_verification is not None:
         out[f"{name}_loop_views.png"] = figure_png(plot_loop_views(ev.plant_verification))
-    worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae)
+    worst = max(ev.mass_results, key=lambda fr: fr[1].step_metrics().iae_m_s)
     out[f"{name}_nominal.png"] = figure_png(plot_closed_loop(
         [ev.nominal, worst[1]], ["nominal", f"mass x{worst[0]:g} (largest IAE)"],
         title=f"{name}: {ev.nominal_verdict.summary()}"))

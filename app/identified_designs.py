@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tlw.identify.greybox_params import unit_keyed
 from tlw.plant.jsonio import dumps
 
 __all__ = ["STRUCTURES", "CONTROLLERS", "identify_models", "evaluate_grid", "markdown_table", "main"]
@@ -88,8 +89,8 @@ def identify_models(out: Path, *, force: bool = False, greybox: bool = True, pro
         records = [read_stand_csv(DATA / f"{s}_payload0kg.csv") for s in ("step", "multisine", "prbs")]
         model, fit = fit_greybox_files(records, _greybox_start(load_params()), GREYBOX_FREE)
         path = out / "greybox.json"
-        save_model(path, model, figures={"estimates": dict(model.estimates),
-                                         "std_errors": dict(model.std_errors),
+        save_model(path, model, figures={"estimates": unit_keyed(model.estimates),
+                                         "std_errors": unit_keyed(model.std_errors),
                                          "converged": bool(fit.converged_),
                                          "warnings": list(fit.warnings_)}, force=force)
         models["greybox"] = path
@@ -110,7 +111,7 @@ def _evaluate(task):
             ev = evaluate_controller(controller, dm)
     except DesignError as exc:
         return source, controller, {"passed": False, "error": str(exc)}
-    iae = np.asarray(ev.mass_sweep["iae"], dtype=float)
+    iae = np.asarray(ev.mass_sweep["iae_m_s"], dtype=float)
     return source, controller, {
         "passed": bool(ev.passed), "failures": list(ev.failures)[:5], "n_failures": len(ev.failures),
         "worst_mass_sweep_iae_m_s": float(np.nanmax(iae)) if np.any(np.isfinite(iae)) else None,

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 from tlw.identify.experiment import IdentificationError, read_experiments
+from tlw.identify.greybox_params import unit_keyed
 from tlw.identify.summary import is_sliding, remove_drift
 from tlw.identify.workflow import (STRUCTURES, fit_greybox_files, identify_experiments, parse_order,
                                    write_identification)
@@ -42,8 +43,8 @@ def _model_lines(figures: dict, settings: dict | None) -> list[str]:
     if m.get("resonance_rad_per_s"):
         lines.append(f"  resonance {m['resonance_rad_per_s']:.4g} rad/s ({m['resonance_rad_per_s'] / 6.283185307179586:.3g} Hz), "
                      f"damping {m['damping']:.3g}")
-    lines.append(f"  gain at {m['low_frequency_rad_per_s']:.3g} rad/s: {m['gain_at_low_frequency']:.4g} m/V "
-                 f"(velocity gain {m['velocity_gain_at_low_frequency']:.4g} m/s per V); input delay "
+    lines.append(f"  gain at {m['low_frequency_rad_per_s']:.3g} rad/s: {m['low_frequency_gain_m_per_V']:.4g} m/V "
+                 f"(velocity gain {m['low_frequency_velocity_gain_m_per_s_per_V']:.4g} m/s per V); input delay "
                  f"{m['input_delay_s'] * 1e3:.3g} ms; {'stable' if m['stable'] else 'UNSTABLE'}"
                  f"{', with feedthrough' if m['feedthrough'] else ''}")
     poles = ", ".join(f"{re:.4g}{im:+.4g}j" if abs(im) > 1e-9 else f"{re:.4g}" for re, im in m["poles_rad_per_s"]
@@ -136,7 +137,7 @@ def _run_hold(exps, structure, order_values, split, integrator, decimate, delay_
     m = figures["model"]
     lines.append(f"  the model at the centred valve (both directions' mean): K_v wn^2 / (s (s^2 + 2 zeta wn s "
                  f"+ wn^2)), resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}, "
-                 f"velocity gain {m['velocity_gain_at_low_frequency']:.4g} m/s per V at "
+                 f"velocity gain {m['low_frequency_velocity_gain_m_per_s_per_V']:.4g} m/s per V at "
                  f"{m['low_frequency_rad_per_s']:.3g} rad/s")
     lines += [f"  warning: {w}" for w in figures["warnings"]]
     return {"model": str(out), "figures": figures, "files": [str(out)], "text": "\n".join(lines)}
@@ -214,9 +215,9 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         model, fit = fit_greybox_files(records, load_params(params_file), free.split(","),
                                        max_evaluations=max_evaluations, starts=starts)
         converged = bool(fit.converged_)
-        figures = {"converged": converged, "estimates": dict(model.estimates),
-                   "std_errors": dict(model.std_errors) if converged else None,
-                   "std_errors_if_converged": dict(model.std_errors), "warnings": list(fit.warnings_)}
+        figures = {"converged": converged, "estimates": unit_keyed(model.estimates),
+                   "std_errors": unit_keyed(model.std_errors) if converged else None,
+                   "std_errors_if_converged": unit_keyed(model.std_errors), "warnings": list(fit.warnings_)}
         from tlw.identify.workflow import greybox_plots
         from tlw.plant.atomic import atomic_write_group, check_output_path
         plots = greybox_plots(fit, records, out)

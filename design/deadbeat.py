@@ -502,11 +502,11 @@ class DeadBeat(Controller):
                "operating_point_m": self._op}
         d = self.design
         if self.variant == "state":
-            out.update(observer=self.observer, K0=d.K0.tolist(), K=d.K.tolist(), k_i=d.k_i,
+            out.update(observer=self.observer, K0=d.K0.tolist(), K=d.K.tolist(), k_i_V_per_m_s=d.k_i,
                        N_x=d.N_x.tolist(),
-                       N_u=d.N_u, observer_gain=d.M.tolist(), settling_samples=self.polynomials.order)
+                       N_u_V_per_m=d.N_u, observer_gain=d.M.tolist(), settling_samples=self.polynomials.order)
         else:
-            out.update(R=d.r.tolist(), S=d.s.tolist(), t0=d.t0, B_plus=d.b_plus.tolist(),
+            out.update(R=d.r.tolist(), S=d.s.tolist(), t0_V_per_m=d.t0, B_plus=d.b_plus.tolist(),
                        settling_samples=d.settling_samples)
         return out
 
@@ -865,7 +865,7 @@ class DampedDeadBeat(Controller):
                 "peak_reference_command_V": float(np.abs(np.cumsum(self.taps)).max()
                                                   * abs(self.design_step_m)),
                 "plant_a": self.polynomials.a.tolist(), "plant_b": self.polynomials.b.tolist(),
-                "state_gain": self.gains.state_gain.tolist(), "integral_gain": self.gains.integral_gain,
+                "state_gain": self.gains.state_gain.tolist(), "integral_gain_V_per_m_s": self.gains.integral_gain,
                 "observer_gain": self.kalman.M.tolist(), "dead_zone_V": self.dead_zone.width_V,
                 "pressure_fraction": self.pressure_fraction, "stroke_error_m": self.stroke_error_m,
                 "operating_point": None if self._op is None else self._op.tolist()}

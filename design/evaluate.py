@@ -57,7 +57,7 @@ FORCES_N = (-2000.0, 2000.0)
 #: reference step, that the loop must reject.
 DISTURBANCES_N = (-1000.0, 1000.0)
 DISTURBANCE_TIME_S = 1.5
-_METRICS = ("abs_offset", "overshoot_pct", "rise_time_s", "settling_time_s", "iae", "itae",
+_METRICS = ("abs_offset_m", "overshoot_percent", "rise_time_s", "settling_time_s", "iae_m_s", "itae_m_s2",
             "control_energy_V2_s", "saturation_time_s")
 
 
@@ -103,9 +103,9 @@ def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
     stepinfo figures against the output's own final value under names that say so."""
     m = result.step_metrics()
     row = {"status": verdict.status, "passed": verdict.passed,
-           "overshoot_pct": verdict.overshoot_pct, "rise_time_s": verdict.rise_time_s,
+           "overshoot_percent": verdict.overshoot_percent, "rise_time_s": verdict.rise_time_s,
            "settling_time_s": verdict.settling_time_s, "offset_m": verdict.offset_m,
-           "abs_offset": None if verdict.offset_m is None else abs(verdict.offset_m),
+           "abs_offset_m": None if verdict.offset_m is None else abs(verdict.offset_m),
            "offset_below_resolution": verdict.offset_below_resolution,
            "tail_peak_to_peak_m": verdict.tail_peak_to_peak_m,
            "tail_frequency_Hz": verdict.tail_frequency_Hz,
@@ -113,11 +113,11 @@ def run_row(result: ClosedLoopResult, verdict: Verdict) -> dict:
            "chatter_per_s": verdict.tail_chatter_per_s,
            "end_stop_contact": verdict.end_stop_contact,
            "duration_s": float(result.time_s[-1]),
-           "iae": m.iae, "itae": m.itae, "control_energy_V2_s": m.control_energy_V2_s,
+           "iae_m_s": m.iae_m_s, "itae_m_s2": m.itae_m_s2, "control_energy_V2_s": m.control_energy_V2_s,
            "saturation_time_s": m.saturation_time_s,
-           "overshoot_own_final_pct": m.overshoot_own_final_pct,
+           "overshoot_own_final_percent": m.overshoot_own_final_percent,
            "settling_time_own_final_s": m.settling_time_own_final_s,
-           "end_error_m": m.offset}
+           "end_error_m": m.offset_m}
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
 
 
@@ -241,7 +241,7 @@ def evaluate_controller(name: str, dm: DesignModel, *, scenario: Scenario = DEFA
     for frame in (mass, force):
         if frame.empty:
             continue
-        for key in ("overshoot_pct", "settling_time_s", "iae", "abs_offset"):
+        for key in ("overshoot_percent", "settling_time_s", "iae_m_s", "abs_offset_m"):
             nominal_value = nominal_metrics[key]
             values = pd.to_numeric(frame[key], errors="coerce")
             frame[f"{key}_change_percent"] = (100.0 * (values - nominal_value) / abs(nominal_value)
@@ -342,7 +342,7 @@ def _offset_class(ev: ControllerEvaluation) -> float | None:
     m = ev.nominal_metrics
     if m["status"] != "settled":
         return None
-    return 0.0 if m["offset_below_resolution"] else float(m["abs_offset"])
+    return 0.0 if m["offset_below_resolution"] else float(m["abs_offset_m"])
 
 
 def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
@@ -386,9 +386,9 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
             {"abs_offset_m": offsets, "smallest": ties,
              "not_settled": sorted(n for n, v in offsets.items() if v is None)})
     sweep = {n: {k: relative_spread(e.mass_sweep, k, e.nominal_metrics[k])
-                 for k in ("settling_time_s", "overshoot_pct", "iae")} for n, e in ev.items()}
+                 for k in ("settling_time_s", "overshoot_percent", "iae_m_s")} for n, e in ev.items()}
     failed = {n: int((~e.mass_sweep["passed"].astype(bool)).sum()) for n, e in ev.items()}
-    worst_iae = {n: float(np.nanmax(pd.to_numeric(e.mass_sweep["iae"]))) for n, e in ev.items()}
+    worst_iae = {n: float(np.nanmax(pd.to_numeric(e.mass_sweep["iae_m_s"]))) for n, e in ev.items()}
     if "adaptive" in ev and "pi" in ev:
         holds = failed["adaptive"] <= failed["pi"] and worst_iae["adaptive"] <= worst_iae["pi"]
         evidence = {"failed_runs_over_mass_sweep": failed,
@@ -397,7 +397,7 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
         how = "failed runs and worst IAE over the 0.5x-2x mass sweep, against fixed PI; cold start"
         if adaptive_warm is not None:
             warm_failed = int((~adaptive_warm["passed"].astype(bool)).sum())
-            warm_iae = float(np.nanmax(pd.to_numeric(adaptive_warm["iae"])))
+            warm_iae = float(np.nanmax(pd.to_numeric(adaptive_warm["iae_m_s"])))
             evidence["adaptive_warm_start"] = {"failed_runs": warm_failed, "worst_iae_m_s": warm_iae}
             holds_warm = warm_failed <= failed["pi"] and warm_iae <= worst_iae["pi"]
             evidence["holds_cold"], evidence["holds_warm"] = bool(holds), bool(holds_warm)
@@ -423,7 +423,7 @@ def paper_findings(evaluations: dict[str, ControllerEvaluation], *,
         for label, frame in comparisons.items():
             nominal = frame.loc[(frame["mass_factor"] - 1.0).abs().idxmin()]
             spread = {k: relative_spread(frame, k, nominal[k]) for k in ("settling_time_s",
-                                                                         "overshoot_pct", "iae")}
+                                                                         "overshoot_percent", "iae_m_s")}
             keys = [k for k in spread if spread[k] is not None and sweep["pi"][k] is not None]
             verdicts.append(None if not keys else all(spread[k] < sweep["pi"][k] for k in keys))
             evidence[label] = {

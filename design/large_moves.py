@@ -45,7 +45,7 @@ STEP_TIME_S = 0.2
 DURATION_S = 3.0
 #: The table's columns, in order.
 COLUMNS = ("controller", "move", "start_m", "target_m", "reached", "time_to_position_s",
-           "overshoot_pct", "stroke_min_m", "stroke_max_m", "end_clearance_m", "end_stop_contact",
+           "overshoot_percent", "stroke_min_m", "stroke_max_m", "end_clearance_m", "end_stop_contact",
            "saturated_fraction", "status", "tail_peak_to_peak_m")
 
 
@@ -67,7 +67,7 @@ def move_figures(result: ClosedLoopResult, target_m: float, stroke_range_m: tupl
     dict
         ``reached`` (the stroke within :data:`POSITION_BAND_M` of the target from some time to
         the end of the run), ``time_to_position_s`` (that time after the step [s], None if not
-        reached), ``overshoot_pct``, ``saturated_fraction`` and ``status`` of
+        reached), ``overshoot_percent``, ``saturated_fraction`` and ``status`` of
         :func:`tlw.design.verdict.judge` (the overshoot against the reference step),
         ``stroke_min_m``, ``stroke_max_m``, ``end_clearance_m`` (the closest approach to an end
         [m], negative inside the stop), ``end_stop_contact`` and ``tail_peak_to_peak_m``.
@@ -84,7 +84,7 @@ def move_figures(result: ClosedLoopResult, target_m: float, stroke_range_m: tupl
     lo, hi = stroke_range_m
     verdict = judge(result)
     return {"reached": ttp is not None, "time_to_position_s": ttp,
-            "overshoot_pct": verdict.overshoot_pct,
+            "overshoot_percent": verdict.overshoot_percent,
             "stroke_min_m": float(np.min(y)), "stroke_max_m": float(np.max(y)),
             "end_clearance_m": float(min(np.min(y) - lo, hi - np.max(y))),
             "end_stop_contact": bool(np.min(y) <= lo or np.max(y) >= hi),

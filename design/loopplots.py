@@ -88,11 +88,11 @@ def _draw_bode(ax_mag: Axes, ax_ph: Axes, data) -> None:
         phase -= 360.0 * math.ceil(phase[0] / 360.0)
         ax_mag.semilogx(w, mag_db, color=c, lw=lw, label=label, **_line(p))
         ax_ph.semilogx(w, phase, color=c, lw=lw, label=label, **_line(p))
-        if math.isfinite(p.gain_margin_dB) and p.gain_margin_frequency_rad_s > 0:
-            ax_mag.vlines(p.gain_margin_frequency_rad_s, -p.gain_margin_dB, 0.0, colors=c, lw=2.0,
+        if math.isfinite(p.gain_margin_dB) and p.gain_margin_frequency_rad_per_s > 0:
+            ax_mag.vlines(p.gain_margin_frequency_rad_per_s, -p.gain_margin_dB, 0.0, colors=c, lw=2.0,
                           alpha=0.8)
-        if math.isfinite(p.phase_margin_deg) and math.isfinite(p.crossover_frequency_rad_s):
-            wc = p.crossover_frequency_rad_s
+        if math.isfinite(p.phase_margin_deg) and math.isfinite(p.crossover_frequency_rad_per_s):
+            wc = p.crossover_frequency_rad_per_s
             ph_c = float(np.interp(math.log(wc), np.log(w), phase))
             ref = -180.0 + 360.0 * round((ph_c + 180.0 - p.phase_margin_deg) / 360.0)
             ax_ph.vlines(wc, ref, ref + p.phase_margin_deg, colors=c, lw=2.0, alpha=0.8)
@@ -168,9 +168,9 @@ def _draw_sensitivities(ax_s: Axes, ax_t: Axes, data) -> None:
     for p, c, lw, label, w, lw_ in data:
         top = max(top, 20.0 * math.log10(max(p.peak_sensitivity, p.peak_complementary, 1e-300)))
         for ax, part, peak, w_pk in ((ax_s, 1.0 / (1.0 + lw_), p.peak_sensitivity,
-                                      p.peak_sensitivity_frequency_rad_s),
+                                      p.peak_sensitivity_frequency_rad_per_s),
                                      (ax_t, lw_ / (1.0 + lw_), p.peak_complementary,
-                                      p.peak_complementary_frequency_rad_s)):
+                                      p.peak_complementary_frequency_rad_per_s)):
             ax.semilogx(w, 20.0 * np.log10(np.abs(part)), color=c, lw=lw,
                         label=f"{label}: peak {peak:.2f}", **_line(p))
             ax.plot([w_pk], [20.0 * math.log10(peak)], "o", color=c, ms=4)

@@ -47,6 +47,7 @@ from typing import Any, Mapping
 import control
 import numpy as np
 
+from tlw.plant.key_names import DIMENSIONLESS, has_unit
 from tlw.identify.matfile import (MatFileError, check_mat_path, file_sha256, header, mat_bytes,
                                   system_variables, write_mat)
 
@@ -63,22 +64,6 @@ __all__ = ["exported_law", "parameter_variables", "controller_mat_variables",
 #: describe() keys that are results or bookkeeping, not settings of the law.
 _NOT_PARAMETERS = {"tuning", "steps", "fallbacks", "qp_size", "solver_settings", "phase_transitions",
                    "operating_point", "operating_point_m", "operating_stroke_m", "controller"}
-#: Names of describe() entries that carry no unit in their key; dotted paths for nested ones.
-_UNIT_NAMES = {"kp": "kp_V_per_m", "ki": "ki_V_per_m_s", "kd": "kd_V_s_per_m",
-               "integral_gain": "integral_gain_V_per_m_s", "N_u": "N_u_V_per_m",
-               "k_i": "k_i_V_per_m_s", "t0": "t0_V_per_m",
-               "weights.Q_output": "Q_output_per_m2", "weights.Q_velocity": "Q_velocity_s2_per_m2",
-               "weights.R_rate": "R_rate_per_V2", "weights.R_input": "R_input_per_V2",
-               "weights.Q_integral": "Q_integral_per_m2_s2"}
-#: Dimensionless settings and counts (their names need no unit).
-_DIMENSIONLESS = {"setpoint_weight_b", "setpoint_weight_c", "derivative_filter_N", "integral_gain_scale",
-                  "command_fraction", "pressure_fraction", "hold_samples", "settling_samples", "horizon",
-                  "stroke_lookahead_samples", "forgetting", "resonance_damping", "n_sets", "grid_points",
-                  "na", "nb", "nk"}
-_UNIT_SUFFIX = re.compile(r"_(s|V|m|Pa|N|Hz|kg|m2|dB|deg|V_per_m|V_per_m_s|V_s_per_m|V_per_N|"
-                          r"m_per_s|m_per_s2|m_per_s_V|rad_s|rad_per_s|V_per_sample)$")
-
-
 def exported_law(controller: Controller) -> tuple[control.StateSpace | None, str]:
     """(law, scope): the controller's ``measurement_law()`` and 'whole controller'; for a
     phase-sequenced controller, its fine phase's law and 'fine phase only'; (None, 'none')
@@ -107,7 +92,6 @@ def parameter_variables(description: Mapping[str, Any]) -> dict[str, float]:
         for key, value in d.items():
             if not path and key in _NOT_PARAMETERS:
                 continue
-            dotted = ".".join((*path[-1:], key))
             if isinstance(value, Mapping):
                 walk(value, (*path, key))
                 continue
@@ -115,11 +99,9 @@ def parameter_variables(description: Mapping[str, Any]) -> dict[str, float]:
                 continue
             if not math.isfinite(float(value)):
                 continue
-            name = _UNIT_NAMES.get(dotted) or _UNIT_NAMES.get(key)
-            if name is None and (key in _DIMENSIONLESS or _UNIT_SUFFIX.search(key)):
-                name = key
-            if name is None:
+            if not (key in DIMENSIONLESS or has_unit(key)):
                 continue                     # a number of unknown unit is not exported unnamed
+            name = key
             prefix = [p for p in path if p not in ("weights", "constraints")]
             out[_field("_".join((*prefix, name)))] = float(value)
 

@@ -32,59 +32,62 @@ __all__ = ["StepMetrics", "step_metrics", "Margins", "loop_margins", "sensitivit
 
 @dataclass(frozen=True)
 class StepMetrics:
-    """Step-response figures of one record; times from the step [s], y in its own unit.
+    """Step-response figures of one stroke record; times from the step [s], y the stroke [m].
+
+    (The figures hold for any output; their names carry the stroke's unit, metres, because
+    that is the output every controller of the workbench positions.)
 
     Attributes
     ----------
     step_time_s : time of the step [s]; every window below runs from it to the record's end
-    initial_value : y at the step, y0
-    final_value : y_final, the value the percentages and times are measured against: the
+    initial_value_m : y at the step, y0
+    final_value_m : y_final, the value the percentages and times are measured against: the
         reference's last value r_final (MATLAB ``stepinfo(y, t, yfinal)`` with yfinal the
         target), or as given
-    step_size : y_final - y0, the basis of the percentages
-    reference_final : the reference's last value r_final
-    offset, abs_offset : the error r_final - mean(y over the last 5 % of the record), and its
+    step_size_m : y_final - y0, the basis of the percentages
+    reference_final_m : the reference's last value r_final
+    offset_m, abs_offset_m : the error r_final - mean(y over the last 5 % of the record), and its
         magnitude: the end of THIS record, a steady-state offset only if the loop has settled
         (:func:`tlw.design.verdict.judge` reports the settled one)
-    overshoot_pct : 100 max(0, max sign(step) (y - y_final)) / |step|
-    undershoot_pct : 100 max(0, -min sign(step) (y - y0)) / |step| (the wrong-way excursion)
+    overshoot_percent : 100 max(0, max sign(step) (y - y_final)) / |step|
+    undershoot_percent : 100 max(0, -min sign(step) (y - y0)) / |step| (the wrong-way excursion)
     rise_time_s : from the first crossing of y0 + 10 % step to the first of y0 + 90 % step
     settling_time_s : the last time |y - y_final| > threshold |step| (stepinfo's 2 %), from the
         step; 0 if never outside, NaN if still outside at the end
-    peak : y at the largest excursion sign(step) (y - y0)
+    peak_m : y at the largest excursion sign(step) (y - y0)
     peak_time_s : its time from the step [s]
-    own_final_value : the mean of y over the last 5 % of the record
-    overshoot_own_final_pct, rise_time_own_final_s, settling_time_own_final_s : the same
-        figures against ``own_final_value`` (MATLAB ``stepinfo(y, t)`` without yfinal); they
+    own_final_value_m : the mean of y over the last 5 % of the record
+    overshoot_own_final_percent, rise_time_own_final_s, settling_time_own_final_s : the same
+        figures against ``own_final_value_m`` (MATLAB ``stepinfo(y, t)`` without yfinal); they
         hide a steady-state error and call an unsettled record's last level "final"
-    iae, itae, ise : int |e| dt, int (t - t_step) |e| dt, int e^2 dt with e = r - y
-        (trapezoidal) [unit s, unit s^2, unit^2 s]
+    iae_m_s, itae_m_s2, ise_m2_s : int |e| dt, int (t - t_step) |e| dt, int e^2 dt with
+        e = r - y (trapezoidal) [m s, m s^2, m^2 s]
     control_energy_V2_s, control_abs_V_s : int u^2 dt [V^2 s], int |u| dt [V s], u held over
         each sample interval (exact for a zero-order hold); NaN without u
     saturation_time_s : time with |u| at the command limit [s]; NaN without u or limit
     """
 
     step_time_s: float
-    initial_value: float
-    final_value: float
-    step_size: float
-    reference_final: float
-    offset: float
-    abs_offset: float
-    overshoot_pct: float
-    undershoot_pct: float
+    initial_value_m: float
+    final_value_m: float
+    step_size_m: float
+    reference_final_m: float
+    offset_m: float
+    abs_offset_m: float
+    overshoot_percent: float
+    undershoot_percent: float
     rise_time_s: float
     settling_time_s: float
-    peak: float
+    peak_m: float
     peak_time_s: float
-    iae: float
-    itae: float
-    ise: float
+    iae_m_s: float
+    itae_m_s2: float
+    ise_m2_s: float
     control_energy_V2_s: float
     control_abs_V_s: float
     saturation_time_s: float
-    own_final_value: float = math.nan
-    overshoot_own_final_pct: float = math.nan
+    own_final_value_m: float = math.nan
+    overshoot_own_final_percent: float = math.nan
     rise_time_own_final_s: float = math.nan
     settling_time_own_final_s: float = math.nan
 
@@ -212,37 +215,37 @@ class Margins:
     ----------
     gain_margin, gain_margin_dB : the gain margin closest to 1 (smallest |dB|) and in dB
         (inf if the phase never crosses -180 deg)
-    gain_margin_frequency_rad_s : its phase-crossover frequency [rad/s]
-    phase_margin_deg, crossover_frequency_rad_s : the phase margin of smallest magnitude [deg]
+    gain_margin_frequency_rad_per_s : its phase-crossover frequency [rad/s]
+    phase_margin_deg, crossover_frequency_rad_per_s : the phase margin of smallest magnitude [deg]
         and its gain-crossover frequency (|L| = 1) [rad/s] (inf / NaN if |L| never crosses 1)
     delay_margin_s : the smallest delay margin [s], PM / w_c at each crossover (PM + 360 deg
         for a negative PM: the smallest positive delay that destabilises)
     delay_margin_samples : the same in samples of the sample time (None for continuous loops
         without ``dt``)
-    peak_sensitivity, peak_sensitivity_frequency_rad_s : Ms = max |1 / (1 + L)| and where
-    bandwidth_rad_s : the first frequency where |T| = |L / (1 + L)| falls 3 dB below |T(0)|
+    peak_sensitivity, peak_sensitivity_frequency_rad_per_s : Ms = max |1 / (1 + L)| and where
+    bandwidth_rad_per_s : the first frequency where |T| = |L / (1 + L)| falls 3 dB below |T(0)|
     closed_loop_stable : the poles of L / (1 + L) in the open left half-plane / unit disc
-    gain_margins, gain_margin_frequencies_rad_s : every phase crossing, by increasing frequency
-    phase_margins_deg, crossover_frequencies_rad_s : every gain crossing, by increasing frequency
+    gain_margins, gain_margin_frequencies_rad_per_s : every phase crossing, by increasing frequency
+    phase_margins_deg, crossover_frequencies_rad_per_s : every gain crossing, by increasing frequency
     delay_margins_s, delay_margins_samples : every gain crossing, by increasing frequency
     sample_time_s : the loop's sample time [s] (None for continuous)
     """
 
     gain_margin: float
     gain_margin_dB: float
-    gain_margin_frequency_rad_s: float
+    gain_margin_frequency_rad_per_s: float
     phase_margin_deg: float
-    crossover_frequency_rad_s: float
+    crossover_frequency_rad_per_s: float
     delay_margin_s: float
     delay_margin_samples: float | None
     peak_sensitivity: float
-    peak_sensitivity_frequency_rad_s: float
-    bandwidth_rad_s: float
+    peak_sensitivity_frequency_rad_per_s: float
+    bandwidth_rad_per_s: float
     closed_loop_stable: bool
     gain_margins: tuple[float, ...]
-    gain_margin_frequencies_rad_s: tuple[float, ...]
+    gain_margin_frequencies_rad_per_s: tuple[float, ...]
     phase_margins_deg: tuple[float, ...]
-    crossover_frequencies_rad_s: tuple[float, ...]
+    crossover_frequencies_rad_per_s: tuple[float, ...]
     delay_margins_s: tuple[float, ...]
     delay_margins_samples: tuple[float, ...] | None
     sample_time_s: float | None
@@ -391,13 +394,13 @@ def loop_margins(loop: control.LTI, *, dt: float | None = None) -> Margins:
     stable = bool(np.all(np.abs(cl_poles) < 1.0) if ts is not None else np.all(cl_poles.real < 0))
     return Margins(
         gain_margin=float(gm), gain_margin_dB=float(20.0 * math.log10(gm)) if gm > 0 else -math.inf,
-        gain_margin_frequency_rad_s=float(w_gm), phase_margin_deg=float(pm),
-        crossover_frequency_rad_s=float(w_pm), delay_margin_s=float(dm),
+        gain_margin_frequency_rad_per_s=float(w_gm), phase_margin_deg=float(pm),
+        crossover_frequency_rad_per_s=float(w_pm), delay_margin_s=float(dm),
         delay_margin_samples=(float(dm / step) if step is not None else None),
-        peak_sensitivity=ms, peak_sensitivity_frequency_rad_s=w_ms, bandwidth_rad_s=float(bw),
+        peak_sensitivity=ms, peak_sensitivity_frequency_rad_per_s=w_ms, bandwidth_rad_per_s=float(bw),
         closed_loop_stable=stable, gain_margins=tuple(map(float, gms)),
-        gain_margin_frequencies_rad_s=tuple(map(float, w180)),
-        phase_margins_deg=tuple(pms), crossover_frequencies_rad_s=tuple(map(float, wc)),
+        gain_margin_frequencies_rad_per_s=tuple(map(float, w180)),
+        phase_margins_deg=tuple(pms), crossover_frequencies_rad_per_s=tuple(map(float, wc)),
         delay_margins_s=tuple(dms), delay_margins_samples=dms_n, sample_time_s=ts)
 
 
@@ -428,7 +431,7 @@ def sensitivity_table(results_by_value: Mapping[float, Any] | Iterable[tuple[flo
     -------
     pandas.DataFrame
         Indexed by the value, sorted; for each metric ``m`` the column ``m`` and
-        ``m_change_pct`` = 100 (m - m_nominal) / |m_nominal| (NaN where m_nominal is 0 or NaN).
+        ``m_change_percent`` = 100 (m - m_nominal) / |m_nominal| (NaN where m_nominal is 0 or NaN).
     """
     pairs = list(results_by_value.items() if isinstance(results_by_value, Mapping)
                  else results_by_value)
@@ -448,7 +451,7 @@ def sensitivity_table(results_by_value: Mapping[float, Any] | Iterable[tuple[flo
         out[col] = frame[col]
         base = ref[col]
         ok = np.isfinite(base) and base != 0
-        out[col + "_change_pct"] = (100.0 * (frame[col] - base) / abs(base) if ok
+        out[col + "_change_percent"] = (100.0 * (frame[col] - base) / abs(base) if ok
                                     else pd.Series(np.nan, index=frame.index))
     table = pd.DataFrame(out)
     table.attrs["nominal"] = nom

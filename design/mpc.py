@@ -95,6 +95,9 @@ CVXPY_SETTINGS = FrozenMapping({"solver": "CLARABEL", "tol_gap_abs": 1e-10,
                                    "tol_gap_rel": 1e-10, "tol_feas": 1e-10})
 #: Settings of the dense dual active-set path.
 ACTIVE_SET_SETTINGS = FrozenMapping({"max_iter": 200})
+#: The units of the cost weights (the cost is dimensionless: Q_output (y - r)^2 with y in m).
+WEIGHT_UNITS = FrozenMapping({"Q_output": "per_m2", "Q_velocity": "s2_per_m2", "R_rate": "per_V2",
+                              "R_input": "per_V2", "Q_integral": "per_m2_s2"})
 _LOOKAHEAD_STRIDE = 5    # stroke rows of the look-ahead: every 5th sample
 _OSQP_STATUS = {1: "solved", 2: "solved_inaccurate"}
 _ACTIVE_SET_STATUS = {0: "solved", 1: "primal infeasible", 2: "maximum iterations reached"}
@@ -127,6 +130,13 @@ class KalmanSettings:
     input_noise_V: float = 0.05
     disturbance_noise: float = 0.01
     measurement_noise_m: float | None = None
+
+    def describe(self) -> dict[str, Any]:
+        """The settings keyed with their units (the disturbance's noise in V or m)."""
+        unit = "V" if self.disturbance == "input" else "m"
+        return {"disturbance": self.disturbance, "input_noise_V": self.input_noise_V,
+                f"disturbance_noise_{unit}": self.disturbance_noise,
+                "measurement_noise_m": self.measurement_noise_m}
 
     def __post_init__(self) -> None:
         if self.disturbance not in ("input", "output"):
@@ -665,9 +675,10 @@ class MPC(Controller):
         lo, hi = self.stroke_limits_m
         out = super().describe()
         out.update({
-            "design_model": self.design_source, "horizon": self.horizon, "weights": dict(self.weights),
+            "design_model": self.design_source, "horizon": self.horizon,
+            "weights": {f"{k}_{WEIGHT_UNITS[k]}": v for k, v in self.weights.items()},
             "terminal_cost": self.terminal_cost, "offset_free": self.offset_free,
-            "observer": asdict(self.observer),
+            "observer": self.observer.describe(),
             "constraints": {
                 "input_V": [-self.input_limit_V, self.input_limit_V],
                 "rate_V_per_sample": self.rate_limit_V,

@@ -258,7 +258,8 @@ class PID(Controller):
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
-        d.update(controller="pi" if self.kd == 0 else "pid", kp=self.kp, ki=self.ki, kd=self.kd,
+        d.update(controller="pi" if self.kd == 0 else "pid", kp_V_per_m=self.kp, ki_V_per_m_s=self.ki,
+                 kd_V_s_per_m=self.kd,
                  integral_time_s=finite_or_none(self.integral_time_s), derivative_time_s=finite_or_none(self.derivative_time_s),
                  derivative_filter_time_s=self.derivative_filter_time_s,
                  setpoint_weight_b=self.setpoint_weight_b, setpoint_weight_c=self.setpoint_weight_c,

@@ -224,23 +224,23 @@ def near_cancelled(poles, zeros, tol: float = 1e-2) -> np.ndarray:
     return mask
 
 
-def default_poles(design_model: DesignModel, bandwidth_rad_s: float = 30.0, *,
+def default_poles(design_model: DesignModel, bandwidth_rad_per_s: float = 30.0, *,
                   integrator: bool = True) -> np.ndarray:
     """Default poles (z-plane) of the augmented loop (``integrator``) or of the plant alone: a
-    Bessel pattern (scipy.signal.bessel, -3 dB at ``bandwidth_rad_s``) mapped by z = exp(s Ts),
+    Bessel pattern (scipy.signal.bessel, -3 dB at ``bandwidth_rad_per_s``) mapped by z = exp(s Ts),
     except that each open-loop pole a zero nearly cancels (:func:`near_cancelled`; the
     cylinder's slow pressure-sum mode) goes onto that zero: a small move that makes the
     cancellation exact, so that the stroke response has no slow creep, where moving it
     anywhere else would cost huge pressure gains. ``design_model`` gives the plant and the
     sample time Ts."""
-    if not (math.isfinite(bandwidth_rad_s) and bandwidth_rad_s > 0):
-        raise DesignError(f"bandwidth_rad_s: expected a positive bandwidth, got {bandwidth_rad_s}")
+    if not (math.isfinite(bandwidth_rad_per_s) and bandwidth_rad_per_s > 0):
+        raise DesignError(f"bandwidth_rad_per_s: expected a positive bandwidth, got {bandwidth_rad_per_s}")
     A, B, C = system_arrays(design_model.sys_d)
     ol, zs = np.linalg.eigvals(A), transmission_zeros(A, B, C)
     near = near_cancelled(ol, zs)
     keep = np.array([zs[np.argmin(np.abs(zs - p))] for p in ol[near]], complex)
     keep = keep[np.abs(keep) < 1.0]
-    _, s, _ = scipy.signal.bessel(A.shape[0] + int(integrator) - keep.size, bandwidth_rad_s,
+    _, s, _ = scipy.signal.bessel(A.shape[0] + int(integrator) - keep.size, bandwidth_rad_per_s,
                                   analog=True, output="zpk", norm="mag")
     return np.r_[np.exp(s * design_model.sample_time_s), keep]
 
@@ -423,11 +423,11 @@ class StateFeedback(Controller):
         With ``method="place"``: n + 1 poles in the z-plane; default :func:`default_poles`.
     Q, R : optional
         With ``method="lqr"``: weights Q (n+1, n+1) and R; default :func:`bryson_weights`.
-    reference_bandwidth_rad_s : float
+    reference_bandwidth_rad_per_s : float
         Bandwidth of the reference model's Bessel poles [rad/s] (``reference="model"``).
     reference : {"model", "direct"}
         ``"model"``: two degrees of freedom; a reference model (the plant under a Bessel state
-        feedback at ``reference_bandwidth_rad_s``, its command clipped to the limit) gives the
+        feedback at ``reference_bandwidth_rad_per_s``, its command clipped to the limit) gives the
         trajectory x_m, u_m; the law is u = u_m - K (x_hat - x_m) - k_i x_i with x_i the
         integral of y_m - y: the nominal step response is the model's (no integrator
         overshoot, no windup at large steps). ``"direct"``: u = -K (x_hat - N_x r) + N_u r -
@@ -453,7 +453,7 @@ class StateFeedback(Controller):
     name = "statefb"
 
     def __init__(self, design_model: DesignModel, *, method: str = "lqr", poles=None, Q=None, R=None,
-                 reference: str = "model", reference_bandwidth_rad_s: float = 30.0,
+                 reference: str = "model", reference_bandwidth_rad_per_s: float = 30.0,
                  observer: str = "kalman", measured: tuple[str, ...] = ("stroke_m",), dead_zone: bool = True,
                  anti_windup: bool = True, operating_point: Sequence[float] | None = None,
                  input_noise_V: float = 0.1, command_limit_V: float | None = None,
@@ -489,7 +489,7 @@ class StateFeedback(Controller):
         self.A, self.B, self.C = system_arrays(design_model.sys_d)
         self.N_x, self.N_u = tracking_gains(self.A, self.B, self.C)
         t = balance_system(self.A, self.B, self.C)
-        p0 = default_poles(design_model, reference_bandwidth_rad_s, integrator=False)
+        p0 = default_poles(design_model, reference_bandwidth_rad_per_s, integrator=False)
         self.reference_gain = _place(self.A * t / t[:, None], self.B / t[:, None], p0) / t
         self.reference_poles = p0
         self.kalman = KalmanObserver(design_model, measured=self.measured, input_noise_V=input_noise_V)
@@ -638,10 +638,10 @@ class StateFeedback(Controller):
             return [[float(np.real(z)), float(np.imag(z))] for z in p]
         return {**super().describe(), "method": self.method, "reference": self.reference,
                 "observer": self.observer, "measured": list(self.measured),
-                "state_gain": self.gains.state_gain.tolist(), "integral_gain": self.gains.integral_gain,
+                "state_gain": self.gains.state_gain.tolist(), "integral_gain_V_per_m_s": self.gains.integral_gain,
                 "integral_gain_scale": self.integral_gain_scale,
                 "poles": cplx(self.gains.poles), "reference_gain": self.reference_gain.tolist(),
-                "reference_poles": cplx(self.reference_poles), "N_x": self.N_x.tolist(), "N_u": self.N_u,
+                "reference_poles": cplx(self.reference_poles), "N_x": self.N_x.tolist(), "N_u_V_per_m": self.N_u,
                 "observer_gain": self.kalman.M.tolist(),
                 "observer_poles": cplx(self.closed_loop_poles()[self.A.shape[0] + 1:]),
                 "dead_zone_V": self.dead_zone.width_V, "anti_windup": self.anti_windup,
@@ -877,7 +877,7 @@ def margin_tuned(design_model: DesignModel, method: str = "place", *,
             raise DesignError(f"{key}: set by margin_tuned's search; expected it not given")
     measured = default_measured(design_model) if measured is None else tuple(measured)
     if method == "place":
-        scalar, values = "bandwidth_rad_s", PLACE_BANDWIDTHS_RAD_S
+        scalar, values = "bandwidth_rad_per_s", PLACE_BANDWIDTHS_RAD_S
 
         def build(v):
             return StateFeedback(design_model, method="place", poles=default_poles(design_model, v),

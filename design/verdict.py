@@ -107,7 +107,7 @@ class Verdict:
     failures : one line per failure, empty if passed
     step_m : reference step [m]
     duration_s : the run's length after the step [s]
-    overshoot_pct, rise_time_s : against the reference (the target)
+    overshoot_percent, rise_time_s : against the reference (the target)
     settling_time_s : last exit from the band about the reference, from the step [s]
         (settled runs only)
     offset_m : mean of reference - stroke over the hold window (settled runs only) [m]
@@ -127,7 +127,7 @@ class Verdict:
     failures: tuple[str, ...]
     step_m: float
     duration_s: float
-    overshoot_pct: float | None
+    overshoot_percent: float | None
     rise_time_s: float | None
     settling_time_s: float | None
     offset_m: float | None
@@ -153,7 +153,7 @@ class Verdict:
             off = ("below resolution" if self.offset_below_resolution
                    else f"{1e6 * self.offset_m:.2f} um")
             text = (f"settled in {self.settling_time_s:.3f} s, overshoot "
-                    f"{self.overshoot_pct:.2f} %, offset {off}")
+                    f"{self.overshoot_percent:.2f} %, offset {off}")
         elif self.status == "limit_cycle":
             text = (f"limit cycle {1e6 * self.tail_peak_to_peak_m:.1f} um peak-to-peak at "
                     f"{self.tail_frequency_Hz:.3g} Hz")
@@ -253,7 +253,7 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
     band = s.band_m(step)
     failures: list[str] = []
     finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(u)))
-    empty = dict(overshoot_pct=None, rise_time_s=None, settling_time_s=None, offset_m=None,
+    empty = dict(overshoot_percent=None, rise_time_s=None, settling_time_s=None, offset_m=None,
                  offset_below_resolution=None, tail_peak_to_peak_m=None, tail_frequency_Hz=None)
     if not finite:
         return Verdict("diverged", False, ("diverged: non-finite stroke or command",), step,
@@ -326,7 +326,7 @@ def judge_arrays(t, reference_m, stroke_m, command_V, *, step_time_s: float,
                         f"{chat_thr:.2g} V in the tail")
     passed = status == "settled" and not failures
     return Verdict(status, passed, tuple(failures), float(step), duration,
-                   overshoot_pct=_none(m.overshoot_pct), rise_time_s=_none(m.rise_time_s),
+                   overshoot_percent=_none(m.overshoot_percent), rise_time_s=_none(m.rise_time_s),
                    settling_time_s=settling, offset_m=offset, offset_below_resolution=below,
                    tail_peak_to_peak_m=pp, tail_frequency_Hz=freq, max_abs_error_m=max_err,
                    saturated_fraction=sat, chatter_per_s=chatter, tail_chatter_per_s=tail_chatter,

@@ -161,19 +161,19 @@ class DiskMargin:
     gain_range : (low, high) gain factors of the disk's real-axis intercepts
     gain_margin_dB : the disk-based gain margin, min(-20 log10 low, 20 log10 high) [dB]
     phase_margin_deg : the disk-based phase margin, 2 atan(alpha / 2) [deg]
-    frequency_rad_s : where |S - 1/2| peaks [rad/s]
+    frequency_rad_per_s : where |S - 1/2| peaks [rad/s]
     """
 
     alpha: float
     gain_range: tuple[float, float]
     gain_margin_dB: float
     phase_margin_deg: float
-    frequency_rad_s: float
+    frequency_rad_per_s: float
 
     def to_dict(self) -> dict[str, Any]:
         return {"alpha": self.alpha, "gain_range": list(self.gain_range),
                 "gain_margin_dB": self.gain_margin_dB, "phase_margin_deg": self.phase_margin_deg,
-                "frequency_rad_s": self.frequency_rad_s}
+                "frequency_rad_per_s": self.frequency_rad_per_s}
 
 
 class _BatchedStateSpace(control.StateSpace):
@@ -275,7 +275,7 @@ def disk_margin(loop: control.LTI, omega: np.ndarray | None = None) -> DiskMargi
 
     >>> import control
     >>> dm = disk_margin(control.tf([1.0], [1.0, 1.0, 0.0]))    # k/(s(s+1)), k = 1
-    >>> round(dm.alpha, 6), round(dm.frequency_rad_s, 4)       # 2/sqrt(1 + 4k) at sqrt(k)
+    >>> round(dm.alpha, 6), round(dm.frequency_rad_per_s, 4)       # 2/sqrt(1 + 4k) at sqrt(k)
     (0.894427, 1.0)
     """
     if not isinstance(loop, control.LTI) or not loop.issiso():
@@ -322,13 +322,13 @@ class PointVerification:
         reduced to the states its measurement inputs reach (a reference model or filter that
         only the reference drives is left out); below ``spectral_radius`` when the law's
         reference path has slower (or unstable) modes of its own
-    gain_margin_dB, gain_margin_frequency_rad_s : of L = -K_y G broken at the plant input, the
+    gain_margin_dB, gain_margin_frequency_rad_per_s : of L = -K_y G broken at the plant input, the
         most critical phase crossing (:class:`tlw.design.metrics.Margins`)
-    phase_margin_deg, crossover_frequency_rad_s : the same, the most critical gain crossing
+    phase_margin_deg, crossover_frequency_rad_per_s : the same, the most critical gain crossing
     delay_margin_s, delay_margin_samples : the same, the smallest delay margin
     disk : the balanced disk margin (:class:`DiskMargin`)
-    peak_sensitivity, peak_sensitivity_frequency_rad_s : max |S| and where [rad/s]
-    peak_complementary, peak_complementary_frequency_rad_s : max |T| and where [rad/s]
+    peak_sensitivity, peak_sensitivity_frequency_rad_per_s : max |S| and where [rad/s]
+    peak_complementary, peak_complementary_frequency_rad_per_s : max |T| and where [rad/s]
     passed, failures : the targets met; one line per target missed
     loop : L (discrete StateSpace at the law's sample time, with K_y's part the measurements
         reach, :func:`_open_loop`; its response batched, :class:`_BatchedStateSpace`), for
@@ -345,16 +345,16 @@ class PointVerification:
     spectral_radius: float
     feedback_spectral_radius: float
     gain_margin_dB: float
-    gain_margin_frequency_rad_s: float
+    gain_margin_frequency_rad_per_s: float
     phase_margin_deg: float
-    crossover_frequency_rad_s: float
+    crossover_frequency_rad_per_s: float
     delay_margin_s: float
     delay_margin_samples: float
     disk: DiskMargin
     peak_sensitivity: float
-    peak_sensitivity_frequency_rad_s: float
+    peak_sensitivity_frequency_rad_per_s: float
     peak_complementary: float
-    peak_complementary_frequency_rad_s: float
+    peak_complementary_frequency_rad_per_s: float
     passed: bool
     failures: tuple[str, ...]
     loop: control.StateSpace = field(repr=False)
@@ -640,8 +640,8 @@ def _verify_point(law, plant_d: control.StateSpace, label: str, kind: str, strok
     return PointVerification(
         label, kind, float(stroke), float(command), float(factor), float(rate), stable, radius,
         fb_radius,
-        m.gain_margin_dB, m.gain_margin_frequency_rad_s, m.phase_margin_deg,
-        m.crossover_frequency_rad_s, m.delay_margin_s,
+        m.gain_margin_dB, m.gain_margin_frequency_rad_per_s, m.phase_margin_deg,
+        m.crossover_frequency_rad_per_s, m.delay_margin_s,
         m.delay_margin_samples if m.delay_margin_samples is not None else math.nan, disk,
         ms, w_ms, mt, w_mt, not failures, failures, loop)
 

@@ -30,8 +30,10 @@ from tlw.plant import layout as L
 from tlw.plant.kinematics import stroke_ratios
 from tlw.plant.params import PlantParams
 from tlw.plant.frozen_mapping import FrozenMapping
+from tlw.plant.key_names import has_unit
 
-__all__ = ["FREE_PARAMETERS", "FreeParameter", "resolve_free", "apply_to_params",
+__all__ = ["FREE_PARAMETERS", "FreeParameter", "resolve_free", "apply_to_params", "unit_key",
+           "unit_keyed", "name_from_unit_key",
            "apply_to_vector"]
 
 _R = "Pa s^2/m^6"
@@ -68,6 +70,46 @@ FREE_PARAMETERS = FrozenMapping({
     "gravity_moment": ("N m", (("link", "gravity_moment_N_m", L.P_SE_G),),
                        "gravity and external moment SE_g about C"),
 })
+
+def _suffix(unit: str) -> str:
+    """A unit written for people as a key suffix: ``Pa s^2/m^6`` -> ``Pa_s2_per_m6``."""
+    parts = [" ".join(p.split()).replace("^", "").replace(" ", "_") for p in unit.split("/")]
+    return "_per_".join(parts)
+
+
+def unit_key(name: str) -> str:
+    """The key of free parameter ``name`` in files: its name with its unit, as the naming rule
+    of :mod:`tlw.plant.key_names` wants (``extend`` -> ``extend_Pa_s2_per_m6``).
+
+    >>> unit_key("extend"), unit_key("coulomb_friction"), unit_key("dead_zone_V")
+    ('extend_Pa_s2_per_m6', 'coulomb_friction_N', 'dead_zone_V')
+    """
+    if has_unit(name):
+        return name
+    if name not in FREE_PARAMETERS:
+        raise IdentificationError(f"free parameter: expected one of {sorted(FREE_PARAMETERS)} "
+                                  f"or a name with its unit, got {name!r}")
+    return f"{name}_{_suffix(FREE_PARAMETERS[name][0])}"
+
+
+def unit_keyed(table) -> dict:
+    """``table`` (free parameter name -> value) keyed with :func:`unit_key`."""
+    return {unit_key(name): value for name, value in table.items()}
+
+
+def name_from_unit_key(key: str) -> str:
+    """The free parameter a file's key names: ``extend_Pa_s2_per_m6`` (or plain ``extend``)
+    -> ``extend``; :class:`IdentificationError` for a key that names none."""
+    if key in FREE_PARAMETERS:
+        return key
+    for name in FREE_PARAMETERS:
+        if unit_key(name) == key:
+            return name
+    if has_unit(key):
+        return key               # an estimate named with its unit already
+    raise IdentificationError(f"{key!r}: not a free parameter (expected one of "
+                              f"{sorted(unit_key(n) for n in FREE_PARAMETERS)})")
+
 
 _CONSTANT_ONLY = {"capacity_1", "capacity_2", "capacity"}
 _STROKE_ONLY = {"bulk_modulus"}

@@ -84,7 +84,7 @@ class IdimSettings:
 class AxisDynamics:
     """IDIM-LS estimates [SI units], their standard errors and the fit's residual.
 
-    ``residual_rms_N`` and ``relative_error_pct`` (``100 ||F - F_model|| / ||F||``, the
+    ``residual_rms_N`` and ``relative_error_percent`` (``100 ||F - F_model|| / ||F||``, the
     reference's figure of merit) are on the decimated regression of ``n_samples`` rows.
 
     Attributes
@@ -97,7 +97,7 @@ class AxisDynamics:
         Coulomb friction F_c and force offset F_0 [N].
     std_errors : dict
         Standard error of each estimate by field name [SI].
-    residual_rms_N, relative_error_pct, n_samples
+    residual_rms_N, relative_error_percent, n_samples
         RMS residual [N], relative error [%] and rows of the regression.
     settings : IdimSettings
         The settings of the fit (filter and decimation).
@@ -109,7 +109,7 @@ class AxisDynamics:
     force_offset_N: float
     std_errors: dict
     residual_rms_N: float
-    relative_error_pct: float
+    relative_error_percent: float
     n_samples: int
     settings: IdimSettings = field(default_factory=IdimSettings)
 
@@ -123,7 +123,7 @@ class AxisDynamics:
         return (self.mass_kg * np.asarray(acceleration) + self.viscous_friction_N_s_per_m * np.asarray(velocity)
                 + self.coulomb_friction_N * np.sign(velocity) + self.force_offset_N)
 
-    def force_relative_error_pct(self, position_m, force_N, dt_s: float) -> float:
+    def force_relative_error_percent(self, position_m, force_N, dt_s: float) -> float:
         """``100 ||F - F_model|| / ||F||`` [%] on another record (the reference's cross-test).
 
         The record goes through the same derivatives and decimation as the fit's
@@ -188,7 +188,7 @@ def fit_axis_dynamics(position_m, force_N, dt_s: float, settings: IdimSettings |
     std = np.sqrt(np.diag(s2 * np.linalg.inv(x.T @ x)))
     return AxisDynamics(*map(float, theta), dict(zip(NAMES, map(float, std))),
                         residual_rms_N=float(np.sqrt(np.mean(resid ** 2))),
-                        relative_error_pct=float(100 * np.linalg.norm(resid) / np.linalg.norm(y)),
+                        relative_error_percent=float(100 * np.linalg.norm(resid) / np.linalg.norm(y)),
                         n_samples=int(y.size), settings=settings)
 
 

@@ -37,6 +37,7 @@ from tlw.plant.limits import first_non_finite, read_json
 from tlw.plant.params import PlantParams, params_from_dict, params_to_dict
 
 from .experiment import Experiment, IdentificationError
+from .greybox_params import name_from_unit_key, unit_keyed
 from .models import LinearModel
 from tlw.plant.frozen_mapping import FrozenMapping
 
@@ -104,9 +105,9 @@ def _system_to_dict(sys) -> dict:
             sys = control.ss(sys)
         else:
             return {"type": "tf", "num": np.asarray(sys.num[0][0], float).tolist(),
-                    "den": np.asarray(sys.den[0][0], float).tolist(), "dt": dt}
+                    "den": np.asarray(sys.den[0][0], float).tolist(), "dt_s": dt}
     return {"type": "ss", "A": _array(sys.A), "B": _array(sys.B), "C": _array(sys.C),
-            "D": _array(sys.D), "dt": dt}
+            "D": _array(sys.D), "dt_s": dt}
 
 
 def _finite_array(where: str, value, *, optional: bool = False) -> None:
@@ -131,11 +132,11 @@ def _short(value, limit: int = 60) -> str:
 def _system_from_dict(d: Mapping[str, Any]):
     if not isinstance(d, Mapping):
         raise ModelFileError(f"system: expected a table, got {_short(d)}")
-    dt = d.get("dt")
+    dt = d.get("dt_s", d.get("dt"))          # "dt": the key of files written before units
     if dt is not None:
-        _finite_array("system.dt", dt)
+        _finite_array("system.dt_s", dt)
         if float(dt) <= 0:
-            raise ModelFileError(f"system.dt: expected a positive sample time [s] or null, got {dt!r}")
+            raise ModelFileError(f"system.dt_s: expected a positive sample time [s] or null, got {dt!r}")
     dt = 0 if dt is None else float(dt)
     if d.get("type") == "tf":
         for key in ("num", "den"):
@@ -195,11 +196,20 @@ def model_to_dict(model, *, experiments: Sequence[Experiment] | None = None,
             "noise_variance": _array(model.noise_variance)})
     elif isinstance(model, GreyBoxModel):
         head.update({"settings": dict(model.settings), "plant_parameters": params_to_dict(model.params),
-                     "estimates": dict(model.estimates), "std_errors": dict(model.std_errors),
+                     # keyed with their units (extend_Pa_s2_per_m6); read back by name
+                     "estimates": unit_keyed(model.estimates),
+                     "std_errors": unit_keyed(model.std_errors),
                      "correlation": _array(model.correlation)})
     else:
         raise TypeError(f"model: expected a LinearModel or GreyBoxModel, got {type(model).__name__}")
     return head
+
+
+def _by_name(where: str, table: Mapping[str, float]) -> dict[str, float]:
+    try:
+        return {name_from_unit_key(key): value for key, value in table.items()}
+    except IdentificationError as exc:
+        raise ModelFileError(f"{where}.{exc}") from None
 
 
 def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
@@ -232,7 +242,9 @@ def model_from_dict(d: Mapping[str, Any], source: str = "<dict>"):
                 for name, value in d[key].items():
                     _finite_array(f"{key}.{name}", value)
             return GreyBoxModel(params_from_dict(d["plant_parameters"], source=source),
-                                d["estimates"], d["std_errors"], d["correlation"], d.get("settings") or {})
+                                _by_name("estimates", d["estimates"]),
+                                _by_name("std_errors", d["std_errors"]), d["correlation"],
+                                d.get("settings") or {})
     except ModelFileError as exc:
         if str(exc).startswith(f"{source}:"):
             raise

@@ -62,8 +62,8 @@ MAPPINGS = {
 # cross-test on DATA_EMPS_PULSES, and the position relative error of its Simulink closed loop.
 EMPS_REFERENCE = {
     "mass_kg": 95.1089, "viscous_friction_N_s_per_m": 203.5034, "coulomb_friction_N": 20.3935,
-    "force_offset_N": -3.1648, "force_relative_error_pct": 4.08,
-    "force_relative_error_cross_test_pct": 5.98, "closed_loop_position_relative_error_pct": 0.0080,
+    "force_offset_N": -3.1648, "force_relative_error_percent": 4.08,
+    "force_relative_error_cross_test_percent": 5.98, "closed_loop_position_relative_error_percent": 0.0080,
 }
 
 

@@ -29,6 +29,8 @@ from typing import Any, Sequence
 import control
 import numpy as np
 
+from tlw.plant.key_names import UNIT_SUFFIX
+
 from .experiment import Experiment
 
 __all__ = ["model_summary", "data_warnings", "remove_drift", "is_sliding", "raw_inputs", "continuous_poles"]
@@ -100,11 +102,19 @@ def model_summary(model) -> dict[str, Any]:
     point = s if sys.dt in (None, 0) else np.exp(s * sys.dt)
     g = complex(np.squeeze(sys(point)))
     out["low_frequency_rad_per_s"] = float(w_lf)
-    out["gain_at_low_frequency"] = float(abs(g))
-    out["velocity_gain_at_low_frequency"] = float(w_lf * abs(g))
+    # Keyed with the units of the model's signals (command_V -> stroke_m: m/V and m/s per V).
+    y_unit, u_unit = _unit(model.output_names[0]), _unit(model.input_names[0])
+    out[f"low_frequency_gain_{y_unit}_per_{u_unit}"] = float(abs(g))
+    out[f"low_frequency_velocity_gain_{y_unit}_per_s_per_{u_unit}"] = float(w_lf * abs(g))
     d = np.asarray(control.ss(sys).D)
     out["feedthrough"] = bool(np.any(np.abs(d) > 1e-12 * max(1.0, abs(g))))
     return out
+
+
+def _unit(signal: str) -> str:
+    """The unit suffix of a signal's name (``stroke_m`` -> ``m``), or ``unit`` without one."""
+    match = UNIT_SUFFIX.search(signal)
+    return match.group()[1:] if match else "unit"
 
 
 def data_warnings(exps: Sequence[Experiment], *, dead_zone_V: float | None,

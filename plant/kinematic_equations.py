@@ -23,13 +23,33 @@ from types import SimpleNamespace
 from .errors import ParameterError
 from .params import Geometry
 
-__all__ = ["SCALAR_MATH", "stroke_limits", "triangle_angles", "mechanism_motion",
-           "scalar_kinematics"]
+__all__ = ["SCALAR_MATH", "FIELD_UNITS", "stroke_limits", "triangle_angles", "mechanism_motion",
+           "scalar_kinematics", "with_units"]
 
 # The elementwise functions the equations use, under numpy's names, for plain floats.
 SCALAR_MATH = SimpleNamespace(
     pi=math.pi, cos=math.cos, sin=math.sin, arccos=math.acos, hypot=math.hypot,
     clip=lambda x, lo, hi: min(max(x, lo), hi))
+
+
+# The unit of every quantity :func:`mechanism_motion` returns, as the suffix its key takes in
+# JSON (``x_B`` -> ``x_B_m``, ``omega3`` -> ``omega3_rad_per_s``).
+FIELD_UNITS = {
+    **{f"{axis}_{point}": "m" for point in "BCD" for axis in "xy"},
+    **{f"v{axis}_{point}": "m_per_s" for point in "BD" for axis in "xy"},
+    **{f"a{axis}_{point}": "m_per_s2" for point in "BD" for axis in "xy"},
+    "alpha1": "rad", "alpha3": "rad", "beta": "rad", "phi": "rad",
+    "omega1": "rad_per_s", "omega3": "rad_per_s", "epsilon1": "rad_per_s2",
+    "epsilon3": "rad_per_s2", "r_D": "m", "v_D": "m_per_s", "a_D": "m_per_s2"}
+
+
+def with_units(state: dict) -> dict:
+    """``state`` (field name -> value) keyed with the unit of each field: ``x_B_m``, ...
+
+    >>> with_units({"x_B": 1.5, "omega3": 0.1})
+    {'x_B_m': 1.5, 'omega3_rad_per_s': 0.1}
+    """
+    return {f"{name}_{FIELD_UNITS[name]}": value for name, value in state.items()}
 
 
 _GEOMETRY_FIELDS = ("l_ac_m", "l_bc_m", "l_cd_m", "tau_rad")

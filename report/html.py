@@ -52,8 +52,8 @@ __all__ = ["CSP", "RANKING_METRICS", "rank_controllers", "render_report", "write
 #: Metrics in the ranking table: runs column, heading, scale to the shown unit, and whether a
 #: NaN in a converged run means "worst" (a settling time of NaN is a response never settled).
 RANKING_METRICS: tuple[tuple[str, str, float, bool], ...] = (
-    ("iae", "IAE [mm s]", 1e3, False),
-    ("overshoot_pct", "overshoot [%]", 1.0, False),
+    ("iae_m_s", "IAE [mm s]", 1e3, False),
+    ("overshoot_percent", "overshoot [%]", 1.0, False),
     ("settling_time_s", "settling time [s]", 1.0, True),
     ("abs_offset_m", "|offset| [mm]", 1e3, False),
 )
@@ -207,7 +207,7 @@ def rank_controllers(runs: pd.DataFrame, spec_result: Any = None) -> pd.DataFram
     frame = pd.DataFrame(rows)
     if frame.empty:
         return pd.DataFrame(columns=["rank", "controller", "n_runs", "n_failed", "n_diverged"])
-    frame = frame.sort_values(["n_diverged", "n_failed", "worst_iae", "worst_overshoot_pct",
+    frame = frame.sort_values(["n_diverged", "n_failed", "worst_iae_m_s", "worst_overshoot_percent",
                                "controller"],
                               na_position="last", kind="mergesort").reset_index(drop=True)
     frame.insert(0, "rank", np.arange(1, len(frame) + 1))
@@ -325,11 +325,11 @@ def _spec_html(frame: pd.DataFrame | None, spec_result: Any) -> str:
 
 
 _MARGIN_COLUMNS = (("phase_margin_deg", "phase margin [deg]"),
-                   ("crossover_frequency_rad_s", "crossover [rad/s]"),
+                   ("crossover_frequency_rad_per_s", "crossover [rad/s]"),
                    ("gain_margin_dB", "gain margin [dB]"),
-                   ("gain_margin_frequency_rad_s", "phase crossover [rad/s]"),
+                   ("gain_margin_frequency_rad_per_s", "phase crossover [rad/s]"),
                    ("delay_margin_s", "delay margin [s]"), ("peak_sensitivity", "Ms [-]"),
-                   ("bandwidth_rad_s", "bandwidth [rad/s]"),
+                   ("bandwidth_rad_per_s", "bandwidth [rad/s]"),
                    ("closed_loop_stable", "closed loop stable"))
 
 

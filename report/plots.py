@@ -25,9 +25,9 @@ __all__ = ["METRICS_VS_MASS", "MAX_COLOURED_RUNS", "plot_step_responses", "plot_
 
 #: The metrics drawn against the load mass: runs column, axis label, scale to the shown unit.
 METRICS_VS_MASS: tuple[tuple[str, str, float], ...] = (
-    ("overshoot_pct", "overshoot of the reference [%]", 1.0),
+    ("overshoot_percent", "overshoot of the reference [%]", 1.0),
     ("settling_time_s", "settling time (2 % band) [s]", 1.0),
-    ("iae", "integral of the absolute\nerror IAE [mm s]", 1e3),
+    ("iae_m_s", "integral of the absolute\nerror IAE [mm s]", 1e3),
     ("abs_offset_m", "steady-state offset |e| [mm]", 1e3),
 )
 
@@ -253,7 +253,7 @@ def plot_margins(margins: Mapping[str, Mapping[str, Any] | None]) -> Figure:
     return fig
 
 
-def plot_ranking(ranking: pd.DataFrame, *, column: str = "worst_iae",
+def plot_ranking(ranking: pd.DataFrame, *, column: str = "worst_iae_m_s",
                  label: str = "worst-case IAE [mm s]", scale: float = 1e3) -> Figure:
     """Horizontal bars of the ranking criterion, best controller on top.
 

@@ -53,6 +53,7 @@ from tlw.design.plant_model import DesignModel
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import inflated_mass_kg
 from tlw.design.verdict import judge
+from tlw.identify.greybox_params import unit_key
 from tlw.plant.fmu_plant import FmuPlant
 from tlw.plant.jsonio import dumps
 from tlw.plant.atomic import atomic_write, remove_stale_temporaries
@@ -71,9 +72,9 @@ FORMAT = "tlw-study-run"
 #: Most samples kept of a trace (every k-th sample; plots need no more).
 TRACE_POINTS = 2000
 #: runs-table metric column -> StepMetrics attribute
-METRIC_COLUMNS = {"abs_offset_m": "abs_offset", "overshoot_pct": "overshoot_pct",
+METRIC_COLUMNS = {"abs_offset_m": "abs_offset_m", "overshoot_percent": "overshoot_percent",
                   "rise_time_s": "rise_time_s", "settling_time_s": "settling_time_s",
-                  "iae": "iae", "itae": "itae", "control_energy_V2_s": "control_energy_V2_s",
+                  "iae_m_s": "iae_m_s", "itae_m_s2": "itae_m_s2", "control_energy_V2_s": "control_energy_V2_s",
                   "saturation_time_s": "saturation_time_s"}
 
 _MODELS: dict[str, DesignModel] = {}
@@ -220,7 +221,7 @@ def run_task(task: Task, ctx: TaskContext) -> dict[str, Any]:
                  "stroke_m": [finite_or_none(v) for v in result.stroke_m[::k]],
                  "reference_m": result.reference_m[::k].tolist()}
     row["diverged"] = row["status"] == "diverged"
-    row.update({f"identified_{k}": float(v) for k, v in spec.identified.items()})
+    row.update({f"identified_{unit_key(k)}": float(v) for k, v in spec.identified.items()})
     record = {"format": FORMAT, "fingerprint": ctx.fingerprint, "row": row, "trace": trace,
               "verdict": _clean_verdict(verdict), "elapsed_s": time.perf_counter() - t0}
     atomic_write(task.path, dumps(record), force=True)

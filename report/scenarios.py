@@ -37,7 +37,7 @@ from tlw.design.catalogue import CONTROLLER_NAMES
 from tlw.design.evaluate import DEFAULT_SCENARIO
 from tlw.design.runner import Scenario
 from tlw.design.sweeps import load_mass_variants
-from tlw.identify.greybox_params import apply_to_params, resolve_free
+from tlw.identify.greybox_params import apply_to_params, resolve_free, unit_keyed
 from tlw.plant.frozen_mapping import FrozenMapping
 from tlw.plant.limits import read_toml
 from tlw.plant.params import PlantParams
@@ -195,7 +195,7 @@ class StudyDefinition:
         if self.model_file is not None:
             object.__setattr__(self, "model_file", str(self.model_file))
 
-    def __reduce__(self):          # mappingproxy does not pickle; rebuild from plain dicts
+    def __reduce__(self):          # rebuilt through __init__, which validates
         return (StudyDefinition.from_dict, (self.to_dict(),))
 
     @property
@@ -276,13 +276,13 @@ class ScenarioSpec:
         object.__setattr__(self, "values", FrozenMapping(dict(self.values)))
         object.__setattr__(self, "identified", FrozenMapping(dict(self.identified)))
 
-    def __reduce__(self):          # mappingproxy does not pickle; rebuild from plain dicts
+    def __reduce__(self):          # rebuilt through __init__, which validates
         return (ScenarioSpec, (self.scenario_id, self.kind, dict(self.values), self.seed,
                                dict(self.identified)))
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario_id": self.scenario_id, "kind": self.kind, "values": dict(self.values),
-                "seed": self.seed, "identified": dict(self.identified)}
+                "seed": self.seed, "identified": unit_keyed(self.identified)}
 
 
 def _noise_seed(seed: int, scenario_id: str) -> int:

@@ -8,7 +8,7 @@ A specification is TOML (or its parsed dict)::
     allowed_verdicts = ["not_settled"]        # optional, default none: every failure counts
 
     [limits]
-    max_overshoot_pct = 10.0
+    max_overshoot_percent = 10.0
     max_abs_offset_m = 1e-4
     max_settling_time_s = 1.5
     min_phase_margin_deg = 30.0
@@ -25,9 +25,9 @@ does a NaN metric under a limit (never settled, never rose: the metric is not me
 controller without margins (no linear law) is not checked against the margin limits; the
 summary says ``"n/a"``. An unknown key is an error naming the key.
 
->>> spec = Specification.from_toml({"limits": {"max_overshoot_pct": 10}})
+>>> spec = Specification.from_toml({"limits": {"max_overshoot_percent": 10}})
 >>> dict(spec.limits)
-{'max_overshoot_pct': 10.0}
+{'max_overshoot_percent': 10.0}
 """
 
 from __future__ import annotations
@@ -49,11 +49,11 @@ __all__ = ["SpecError", "RUN_LIMITS", "MARGIN_LIMITS", "Specification", "SpecRes
 #: run limit -> (runs column, "max" | "min", unit)
 RUN_LIMITS = FrozenMapping({
     "max_abs_offset_m": ("abs_offset_m", "max", "m"),
-    "max_overshoot_pct": ("overshoot_pct", "max", "%"),
+    "max_overshoot_percent": ("overshoot_percent", "max", "%"),
     "max_rise_time_s": ("rise_time_s", "max", "s"),
     "max_settling_time_s": ("settling_time_s", "max", "s"),
-    "max_iae": ("iae", "max", "m s"),
-    "max_itae": ("itae", "max", "m s^2"),
+    "max_iae_m_s": ("iae_m_s", "max", "m s"),
+    "max_itae_m_s2": ("itae_m_s2", "max", "m s^2"),
     "max_control_energy_V2_s": ("control_energy_V2_s", "max", "V^2 s"),
     "max_saturation_time_s": ("saturation_time_s", "max", "s"),
 })

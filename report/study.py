@@ -57,7 +57,7 @@ from .worst import stand_record
 __all__ = ["RUN_COLUMNS", "N_WORST_TRACES", "StudyResult", "run_study", "StudyDefinition", "ScenarioSpec",
            "StudyError", "scenarios", "plant_for", "RANGE_KEYS", "MAX_VARIED", "DEFAULT_RANGES"]
 
-#: The columns of ``StudyResult.runs`` (identified draws follow as ``identified_<name>``).
+#: The columns of ``StudyResult.runs`` (identified draws follow as ``identified_<name>_<unit>``).
 RUN_COLUMNS = ("controller", "scenario_id", "kind", "payload_kg", "mass_factor",
                "external_force_N", "supply_pressure_Pa", "coulomb_friction_N",
                "viscous_friction_N_s_per_m", "noise_scale", "seed", *METRIC_COLUMNS, "diverged",
@@ -232,8 +232,8 @@ def _repeat_worst(ctx: TaskContext, name: str, candidates: list[ScenarioSpec],
             continue
         verdict = judge(sim.result)
         complete = not sim.failure and bool(np.all(np.isfinite(sim.result.stroke_m)))
-        iae = sim.result.step_metrics(step_time_s=sim.scenario.step_time_s).iae if complete else None
-        reproduced = verdict.status == row["status"] and _same(iae, row["iae"])
+        iae = sim.result.step_metrics(step_time_s=sim.scenario.step_time_s).iae_m_s if complete else None
+        reproduced = verdict.status == row["status"] and _same(iae, row["iae_m_s"])
         meta = {"controller": name, "scenario_id": spec.scenario_id, "kind": spec.kind,
                 "scenario_values": dict(spec.values), "identified": dict(spec.identified),
                 "status": verdict.status, "verdict": verdict.to_dict(),

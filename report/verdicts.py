@@ -20,8 +20,8 @@ over every run of the study: nominal, corners, grid and Monte Carlo alike.
 >>> runs = pd.DataFrame({"controller": ["pi"] * 3, "scenario_id": ["nominal", "mc-000", "mc-001"],
 ...                      "kind": ["nominal", "montecarlo", "montecarlo"],
 ...                      "status": ["settled", "limit_cycle", "settled"],
-...                      "verdict_passed": [True, False, True], "iae": [1e-3, 2e-3, 5e-3],
-...                      "overshoot_pct": [1.0, 3.0, 2.0], "verdict_failures": ["", "limit cycle", ""]})
+...                      "verdict_passed": [True, False, True], "iae_m_s": [1e-3, 2e-3, 5e-3],
+...                      "overshoot_percent": [1.0, 3.0, 2.0], "verdict_failures": ["", "limit cycle", ""]})
 >>> worst_runs(runs, 2)
 {'pi': ['mc-000', 'mc-001']}
 >>> verdict_counts(runs)[["controller", "settled", "limit_cycle", "n_failed", "failed_scenarios"]].to_dict("records")
@@ -75,7 +75,7 @@ def _sort_key(runs: pd.DataFrame) -> pd.DataFrame:
     key = pd.DataFrame(index=runs.index)
     key["severity"] = runs["status"].map(SEVERITY).fillna(-1) if "status" in runs else 4
     key["passed"] = runs["verdict_passed"].astype(bool) if "verdict_passed" in runs else True
-    for col in ("iae", "overshoot_pct"):
+    for col in ("iae_m_s", "overshoot_percent"):
         v = runs[col].astype(float) if col in runs else pd.Series(math.nan, index=runs.index)
         key[col] = -v.fillna(math.inf)          # larger first, missing first of all
     key["order"] = range(len(runs))
@@ -89,7 +89,7 @@ def worst_runs(runs: pd.DataFrame, n: int = 3) -> dict[str, list[str]]:
         return out
     key = _sort_key(runs)
     for name, sub in runs.groupby(runs["controller"].astype(str), sort=False):
-        order = key.loc[sub.index].sort_values(["severity", "passed", "iae", "overshoot_pct",
+        order = key.loc[sub.index].sort_values(["severity", "passed", "iae_m_s", "overshoot_percent",
                                                 "order"], kind="mergesort").index
         out[name] = [str(s) for s in runs.loc[order[:n], "scenario_id"]]
     return out

@@ -171,7 +171,7 @@ def test_compiled_law_in_closed_loop_reproduces_the_python_run(name, controllers
     assert c_run.settings["path"] == "python"           # the runner called the C each sample
     np.testing.assert_allclose(c_run.command_V, python_run.command_V, rtol=0, atol=U_TOL_V)
     mp, mc = python_run.step_metrics(), c_run.step_metrics()
-    for key in ("settling_time_s", "overshoot_pct", "offset"):
+    for key in ("settling_time_s", "overshoot_percent", "offset_m"):
         a, b = getattr(mp, key), getattr(mc, key)
         assert (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=METRIC_RTOL,
                                                                   abs_tol=1e-15), key

@@ -196,7 +196,7 @@ def test_closed_loop_with_the_c_controller(ctrl, clib):
     assert np.max(np.abs(c.command_V - py.command_V)) <= TOL_V
     assert np.max(np.abs(c.stroke_m - py.stroke_m)) <= 1e-9
     m_py, m_c = py.step_metrics(), c.step_metrics()
-    for field in ("iae", "ise", "control_energy_V2_s", "saturation_time_s", "abs_offset"):
+    for field in ("iae_m_s", "ise_m2_s", "control_energy_V2_s", "saturation_time_s", "abs_offset_m"):
         a, b = getattr(m_py, field), getattr(m_c, field)
         assert math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12), field
     assert m_c.saturation_time_s > 0          # the voltage limit was reached

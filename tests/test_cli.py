@@ -30,10 +30,12 @@ def test_kinematics_json(capsys):
                        "--stroke-accel", "0.1", "--json")
     assert code == 0
     data = json.loads(out)
-    for key in ("x_D", "y_D", "r_D", "v_D", "a_D", "alpha1", "alpha3", "omega3", "epsilon3"):
+    for key in ("x_D_m", "y_D_m", "r_D_m", "v_D_m_per_s", "a_D_m_per_s2", "alpha1_rad",
+                "alpha3_rad", "omega3_rad_per_s", "epsilon3_rad_per_s2"):
         assert key in data and math.isfinite(data[key])
     k = solve_kinematics(load_params().geometry, 2.0, 0.29, 0.1)
-    assert data["x_D"] == pytest.approx(float(k.x_D)) and data["omega3"] == pytest.approx(float(k.omega3))
+    assert data["x_D_m"] == pytest.approx(float(k.x_D))
+    assert data["omega3_rad_per_s"] == pytest.approx(float(k.omega3))
 
 
 def test_kinematics_starts_without_numpy():
@@ -61,7 +63,7 @@ def test_kinematics_other_params_file(capsys, tmp_path):
     path.write_text(text.replace("l_cd_m = 5.0", "l_cd_m = 6.0"))
     _, out5, _ = run(capsys, "kinematics", "--stroke", "2.0", "--json")
     _, out6, _ = run(capsys, "kinematics", "--stroke", "2.0", "--json", "--params", str(path))
-    assert json.loads(out6)["r_D"] != json.loads(out5)["r_D"]
+    assert json.loads(out6)["r_D_m"] != json.loads(out5)["r_D_m"]
 
 
 @pytest.mark.parametrize("argv, message", [

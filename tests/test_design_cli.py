@@ -10,6 +10,7 @@ from tlw.design.verdict import STATUSES, judge_arrays
 from tlw.plant.standdata import read_stand_csv
 from tlw.identify.modelfile import save_model
 from tlw.identify.models import LinearModel
+from tlw.plant.key_names import unitless_keys
 
 
 def run(capsys, *argv):
@@ -33,6 +34,10 @@ def test_pi_design_outputs_verdicts_and_gate(capsys, tmp_path):
     for name in ("pi.json", "design.json", "metrics.csv", "step_responses.png", "load_mass.png",
                  "pi_nominal.csv", "pi.mat"):
         assert (tmp_path / name).stat().st_size > 0
+    # Every number in the files carries its unit in its key (or is dimensionless).
+    for name in ("pi.json", "design.json"):
+        assert unitless_keys(json.loads((tmp_path / name).read_text())) == [], name
+    assert unitless_keys(summary) == []
     # The nominal run as stand data: the verdict recomputed from the file is the one reported.
     record = read_stand_csv(tmp_path / "pi_nominal.csv")
     meta = record.metadata
@@ -43,7 +48,7 @@ def test_pi_design_outputs_verdicts_and_gate(capsys, tmp_path):
                          came_to_rest=meta.get("stopped") == "settled")
     reported = pi["nominal_verdict"]
     assert again.status == reported["status"]
-    for key in ("overshoot_pct", "settling_time_s", "offset_m", "tail_peak_to_peak_m"):
+    for key in ("overshoot_percent", "settling_time_s", "offset_m", "tail_peak_to_peak_m"):
         if reported[key] is None:
             assert getattr(again, key) is None, key
         else:   # the CSV holds every float bit-exactly

@@ -10,11 +10,11 @@ from tlw.design.evaluate import ControllerEvaluation, paper_findings, relative_s
 def _ev(name, *, status="settled", offset=1e-6, below=False, sweep_settling=(0.5, 0.5, 0.5),
         sweep_passed=(True, True, True), iae=(1e-3, 1e-3, 1e-3), overshoot=(1.0, 1.0, 1.0)):
     nominal = {"status": status, "offset_below_resolution": below if status == "settled" else None,
-               "abs_offset": offset if status == "settled" else None,
-               "settling_time_s": sweep_settling[1], "overshoot_pct": overshoot[1], "iae": iae[1]}
+               "abs_offset_m": offset if status == "settled" else None,
+               "settling_time_s": sweep_settling[1], "overshoot_percent": overshoot[1], "iae_m_s": iae[1]}
     sweep = pd.DataFrame({"mass_factor": [0.5, 1.0, 2.0], "passed": list(sweep_passed),
-                          "settling_time_s": list(sweep_settling), "overshoot_pct": list(overshoot),
-                          "iae": list(iae)})
+                          "settling_time_s": list(sweep_settling), "overshoot_percent": list(overshoot),
+                          "iae_m_s": list(iae)})
     return ControllerEvaluation(name, {}, None, nominal, sweep, pd.DataFrame(), None)
 
 
@@ -45,13 +45,13 @@ def test_d_compares_relative_spreads_of_the_figures_both_sweeps_have():
     # (0.33 - 0.30) / 0.30 = 0.1 and (0.9 - 0.4) / 0.5 = 1.0
     assert own["relative_spread"]["settling_time_s"] == pytest.approx(0.1)
     assert found["evidence"]["pi"]["relative_spread"]["settling_time_s"] == pytest.approx(1.0)
-    assert own["compared"] == ["settling_time_s", "overshoot_pct", "iae"]
+    assert own["compared"] == ["settling_time_s", "overshoot_percent", "iae_m_s"]
     # A sweep with a run that never settled has no settling-time spread: the figure drops out
     # of the comparison, the others decide; here the dead-beat's IAE spreads more: no.
     unsettled = _ev("deadbeat", sweep_settling=(0.3, 0.3, None), sweep_passed=(True, True, False),
                     iae=(1e-3, 1e-3, 3e-3))
     found = _finding(paper_findings({"pi": steep, "deadbeat": unsettled}), "d")
-    assert found["evidence"]["deadbeat_own_tuning"]["compared"] == ["overshoot_pct", "iae"]
+    assert found["evidence"]["deadbeat_own_tuning"]["compared"] == ["overshoot_percent", "iae_m_s"]
     assert found["holds"] is False
 
 

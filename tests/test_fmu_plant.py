@@ -57,7 +57,7 @@ def test_closed_loop_on_the_plant_fmu_agrees_with_the_built_in_plant(plant_fmu, 
     dt = builtin.settings["sample_time_s"]
     assert abs(a.rise_time_s - b.rise_time_s) <= dt and abs(a.settling_time_s - b.settling_time_s) <= dt
     assert np.isfinite(a.settling_time_s)
-    assert abs(a.iae - b.iae) < 1e-8
+    assert abs(a.iae_m_s - b.iae_m_s) < 1e-8
     # a second run on the same instance (reset, new parameters) agrees as well
     heavy = params.with_load(payload_kg=200.0)
     again = run_closed_loop(controller, heavy, scenario, plant_fmu=fmu)
@@ -78,8 +78,8 @@ def test_a_study_on_the_plant_fmu_gives_the_built_in_plant_s_table(plant_fmu, tm
     assert list(a.runs["status"]) == list(b.runs["status"])
     assert a.runs["settling_time_s"].notna().all()
     # the command's energy follows the encoder counts, a few of which flip between the two
-    for col, rtol, atol in (("iae", 1e-4, 0), ("control_energy_V2_s", 3e-3, 0),
-                            ("abs_offset_m", 0, 1e-7), ("overshoot_pct", 0, 1e-2),
+    for col, rtol, atol in (("iae_m_s", 1e-4, 0), ("control_energy_V2_s", 3e-3, 0),
+                            ("abs_offset_m", 0, 1e-7), ("overshoot_percent", 0, 1e-2),
                             ("settling_time_s", 0, 1e-3)):     # within one sample
         assert np.allclose(a.runs[col], b.runs[col], rtol=rtol, atol=atol), col
     assert b.settings["plant"]["fmu"]["guid"] and "FMU is used" in b.settings["assumptions"][-1]

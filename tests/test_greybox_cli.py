@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from tlw.identified_designs import _greybox_start
+from tlw.identify.greybox_params import unit_key
 from tlw.plant.params import load_params, params_to_dict
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -42,8 +43,9 @@ def test_the_fit_from_a_start_off_by_2_to_2_5x_converges_to_the_truth(cli, tmp_p
                         ("capacity", truth.chambers.capacity_1_m3_per_Pa),
                         ("dead_zone_V", truth.valve.dead_zone_V)):
         # The records' noise is small: the truth within 5 standard errors and 1e-4 relative.
-        assert est[name] == pytest.approx(value, rel=1e-4), name
-        assert abs(est[name] - value) < 5 * se[name] + 1e-9 * abs(value), name
+        key = unit_key(name)
+        assert est[key] == pytest.approx(value, rel=1e-4), name
+        assert abs(est[key] - value) < 5 * se[key] + 1e-9 * abs(value), name
     # Beside the model, per record: the fitted plant's free run against the measurement, and its
     # stroke residuals (fit in simulation near 100 % at the truth).
     for k in (1, 2):

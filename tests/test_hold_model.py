@@ -44,8 +44,8 @@ def test_the_centred_valve_from_sliding_records(cli, tmp_path, structure, payloa
     assert m["resonance_rad_per_s"] == pytest.approx(truth["resonance_rad_per_s"], rel=0.05)
     assert m["damping"] == pytest.approx(truth["damping"], rel=0.30)
     w = m["low_frequency_rad_per_s"]
-    assert m["gain_at_low_frequency"] == pytest.approx(
-        truth["gain_at_low_frequency"] * truth["low_frequency_rad_per_s"] / w, rel=0.15 if structure == "oe" else 0.10)
+    assert m["low_frequency_gain_m_per_V"] == pytest.approx(
+        truth["low_frequency_gain_m_per_V"] * truth["low_frequency_rad_per_s"] / w, rel=0.15 if structure == "oe" else 0.10)
     # The sliding records' own damping is 1.4-2.5x the centred valve's: the reason for all this.
     sliding = [r["model"]["damping"] for r in figures["records"]]
     assert min(sliding) > 1.3 * truth["damping"]

@@ -19,7 +19,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from tlw.plant.errors import ParameterError
-from tlw.plant.kinematic_equations import scalar_kinematics
+from tlw.plant.kinematic_equations import FIELD_UNITS, scalar_kinematics
 from tlw.plant.fig3 import FIG3_COLUMNS, fig3_table, fig3_traverse_time_s, plot_fig3
 from tlw.plant.kinematics import (KinematicState, solve_kinematics, stroke_limits,
                                   stroke_ratios)
@@ -279,7 +279,7 @@ def test_scalar_kinematics_equals_the_array_path(case):
     arrays = solve_kinematics(g, s, sd, sdd)
     for i in range(0, len(T_S), 5):
         state = scalar_kinematics(g, float(s[i]), float(sd[i]), float(sdd[i]))
-        assert set(state) == {f.name for f in dataclasses.fields(KinematicState)}
+        assert set(state) == {f.name for f in dataclasses.fields(KinematicState)} == set(FIELD_UNITS)
         for name, value in state.items():
             assert type(value) is float
             # The same expressions on IEEE doubles: libm and numpy's loops may differ by an ulp.

@@ -44,7 +44,7 @@ def test_mpc_keeps_off_the_end_stops_and_settles_on_every_large_move(mpc_table):
         # 2.5 s: the profile's 1.2 s for 0.55 m plus the damped approach (measured 1.5-2.0 s)
         assert row.time_to_position_s < 2.5, row.move
         # 1 %: no overshoot to speak of (measured below 0.001 %)
-        assert row.overshoot_pct < 1.0, row.move
+        assert row.overshoot_percent < 1.0, row.move
         assert row.status == "settled", row.move
 
 
@@ -96,7 +96,7 @@ def test_the_table_has_its_columns_and_reports_an_end_stop_contact():
     for row in table.itertuples():
         assert (row.time_to_position_s is None) == (not row.reached)
         assert 0.0 <= row.saturated_fraction <= 1.0
-        assert isinstance(row.overshoot_pct, float)
+        assert isinstance(row.overshoot_percent, float)
 
 
 @pytest.mark.parametrize("kwargs, message", [

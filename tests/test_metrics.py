@@ -46,13 +46,13 @@ def test_first_order_closed_forms(t_step):
     assert m.rise_time_s == pytest.approx(tau * math.log(9.0), abs=1e-6)
     assert m.settling_time_s == pytest.approx(tau * math.log(50.0), abs=1e-6)
     # Trapezoidal integrals: relative error ~dt^2 / (12 tau^2) = 3e-7; tail exp(-20) negligible.
-    assert m.iae == pytest.approx(tau, rel=1e-5)
-    assert m.ise == pytest.approx(tau / 2, rel=1e-5)
-    assert m.itae == pytest.approx(tau ** 2, rel=1e-5)
+    assert m.iae_m_s == pytest.approx(tau, rel=1e-5)
+    assert m.ise_m2_s == pytest.approx(tau / 2, rel=1e-5)
+    assert m.itae_m_s2 == pytest.approx(tau ** 2, rel=1e-5)
     # The final value (the mean of the last 5 %) is 1 - 4e-9: an "overshoot" of that size.
-    assert m.overshoot_pct < 1e-6 and m.undershoot_pct == 0.0
+    assert m.overshoot_percent < 1e-6 and m.undershoot_percent == 0.0
     # The final 5 % of a 20 tau record is within exp(-19) = 6e-9 of 1.
-    assert abs(m.offset) < 1e-8 and m.abs_offset == abs(m.offset)
+    assert abs(m.offset_m) < 1e-8 and m.abs_offset_m == abs(m.offset_m)
     assert m.step_time_s == pytest.approx(t_step, abs=1e-12)
 
 
@@ -66,11 +66,11 @@ def test_second_order_overshoot_and_peak_time(direction):
     m = step_metrics(t, y0 + direction * y, y0 + direction * np.ones_like(t))
     expected = 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2))
     # The sampled maximum misses the true one by ~(dt w_d)^2 / 2 * overshoot: below 1e-6 %.
-    assert m.overshoot_pct == pytest.approx(expected, abs=1e-5)
+    assert m.overshoot_percent == pytest.approx(expected, abs=1e-5)
     assert m.peak_time_s == pytest.approx(math.pi / wd, abs=1e-4)       # one sample
-    assert m.peak == pytest.approx(y0 + direction * (1 + expected / 100), abs=1e-7)
+    assert m.peak_m == pytest.approx(y0 + direction * (1 + expected / 100), abs=1e-7)
     # The last 5 % of the record still rings at exp(-zeta w_n 28.5 s) = 4e-8.
-    assert m.step_size == pytest.approx(direction, abs=1e-7)
+    assert m.step_size_m == pytest.approx(direction, abs=1e-7)
 
 
 # --- step metrics: MATLAB stepinfo figures ------------------------------------------------
@@ -80,19 +80,19 @@ def test_second_order_overshoot_and_peak_time(direction):
 # python-control's test).
 _MATLAB = [
     (control.tf([1, 5, 5], [1, 1.65, 5, 6.5, 2]), np.linspace(0, 90, 90001), None, 2.5,
-     dict(rise_time_s=3.8456, settling_time_s=27.9762, overshoot_pct=7.4915, undershoot_pct=0.0,
-          peak=2.6873, peak_time_s=8.0530), 0.121),
+     dict(rise_time_s=3.8456, settling_time_s=27.9762, overshoot_percent=7.4915, undershoot_percent=0.0,
+          peak_m=2.6873, peak_time_s=8.0530), 0.121),
     (control.tf([-1, 1], [1, 1, 1]), np.linspace(0, 30, 30001), None, 1.0,
-     dict(rise_time_s=1.242, settling_time_s=9.110, overshoot_pct=20.840, undershoot_pct=28.0,
-          peak=1.208, peak_time_s=4.282), 0.251),
+     dict(rise_time_s=1.242, settling_time_s=9.110, overshoot_percent=20.840, undershoot_percent=28.0,
+          peak_m=1.208, peak_time_s=4.282), 0.251),
     # Feedthrough -1: MATLAB's stepinfo of a system takes y_initial = 0 (the rest state).
     (control.tf([-1, 1], [1, 1]), np.arange(0, 5, 1e-3), 0.0, 1.0,
-     dict(rise_time_s=2.197, settling_time_s=4.605, overshoot_pct=0.0, undershoot_pct=100.0),
+     dict(rise_time_s=2.197, settling_time_s=4.605, overshoot_percent=0.0, undershoot_percent=100.0),
      0.138),
     (control.ss([[0.68, -0.34], [0.34, 0.68]], [[0.18], [0.04]], [[-1.12, -1.10]], [[0.06]], 0.2),
      np.arange(0, 4.6 + 1e-9, 0.2), 0.0, -0.5394,
-     dict(rise_time_s=0.4, settling_time_s=2.8, overshoot_pct=24.6476, undershoot_pct=11.1224,
-          peak=-0.6724, peak_time_s=1.0), 0.2),
+     dict(rise_time_s=0.4, settling_time_s=2.8, overshoot_percent=24.6476, undershoot_percent=11.1224,
+          peak_m=-0.6724, peak_time_s=1.0), 0.2),
 ]
 
 
@@ -117,9 +117,9 @@ def test_step_metrics_agree_with_python_control_step_info():
     m = step_metrics(t, y, 1.0, y_final=1.0)
     ref = control.step_info(y, T=t, yfinal=1.0)
     # Same samples, same extremum: equal to rounding.
-    assert m.overshoot_pct == pytest.approx(ref["Overshoot"], rel=1e-12)
-    assert m.undershoot_pct == pytest.approx(ref["Undershoot"], rel=1e-12)
-    assert m.peak == pytest.approx(ref["Peak"], rel=1e-12)
+    assert m.overshoot_percent == pytest.approx(ref["Overshoot"], rel=1e-12)
+    assert m.undershoot_percent == pytest.approx(ref["Undershoot"], rel=1e-12)
+    assert m.peak_m == pytest.approx(ref["Peak"], rel=1e-12)
     assert m.peak_time_s == pytest.approx(ref["PeakTime"], abs=1e-12)
     # python-control takes the first sample past a crossing, this module interpolates: the
     # two differ by less than one sample (1 ms).
@@ -145,8 +145,8 @@ def test_unsettled_and_flat_records():
     growing = step_metrics(t, np.sin(40 * t) * t, 0.0, y_final=0.5)   # outside at the end
     assert math.isnan(growing.settling_time_s)
     flat = step_metrics(t, np.zeros_like(t), 0.0)
-    assert math.isnan(flat.overshoot_pct) and math.isnan(flat.rise_time_s)
-    assert flat.iae == 0.0
+    assert math.isnan(flat.overshoot_percent) and math.isnan(flat.rise_time_s)
+    assert flat.iae_m_s == 0.0
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -172,12 +172,12 @@ def test_margins_third_order_closed_form(k):
     # Root-finding to 1e-14: the closed forms hold to rounding.
     assert m.gain_margin == pytest.approx(6.0 / k, rel=1e-9)
     assert m.gain_margin_dB == pytest.approx(20 * math.log10(6.0 / k), rel=1e-9)
-    assert m.gain_margin_frequency_rad_s == pytest.approx(math.sqrt(2.0), rel=1e-9)
+    assert m.gain_margin_frequency_rad_per_s == pytest.approx(math.sqrt(2.0), rel=1e-9)
     # |L(jw)| = 1: w^2 (w^2 + 1)(w^2 + 4) = k^2, a cubic in w^2.
     w2 = max(r.real for r in np.roots([1, 5, 4, -k ** 2]) if abs(r.imag) < 1e-12 and r.real > 0)
     wc = math.sqrt(w2)
     pm = 90.0 - math.degrees(math.atan(wc) + math.atan(wc / 2))
-    assert m.crossover_frequency_rad_s == pytest.approx(wc, rel=1e-9)
+    assert m.crossover_frequency_rad_per_s == pytest.approx(wc, rel=1e-9)
     assert m.phase_margin_deg == pytest.approx(pm, rel=1e-9)
     assert m.delay_margin_s == pytest.approx(math.radians(pm) / wc, rel=1e-9)
     assert m.closed_loop_stable
@@ -190,7 +190,7 @@ def test_margins_integrator_bandwidth_and_delay_margin():
     k = 3.0
     m = loop_margins(k / s, dt=0.01)
     # L = k/s: T = k/(s + k), -3 dB at k; PM 90 deg at w = k, DM = (pi/2)/k.
-    assert m.bandwidth_rad_s == pytest.approx(k, rel=1e-9)
+    assert m.bandwidth_rad_per_s == pytest.approx(k, rel=1e-9)
     assert m.phase_margin_deg == pytest.approx(90.0, abs=1e-9)
     assert m.delay_margin_s == pytest.approx(math.pi / 2 / k, rel=1e-9)
     assert m.delay_margin_samples == pytest.approx(math.pi / 2 / k / 0.01, rel=1e-9)
@@ -204,16 +204,16 @@ def test_margins_discrete_integrator_closed_form():
     theta_c = 2 * math.asin(k / 2)
     pm = math.pi / 2 - theta_c / 2
     # Exact up to root-finding (1e-14) and rounding.
-    assert m.crossover_frequency_rad_s == pytest.approx(theta_c / ts, rel=1e-9)
+    assert m.crossover_frequency_rad_per_s == pytest.approx(theta_c / ts, rel=1e-9)
     assert m.phase_margin_deg == pytest.approx(math.degrees(pm), rel=1e-9)
     assert m.delay_margin_samples == pytest.approx(pm / theta_c, rel=1e-9)
     # The phase reaches -180 deg only at the Nyquist frequency (python-control 0.10 does not
     # report this crossing; allmargin does).
     assert m.gain_margin == pytest.approx(2 / k, rel=1e-12)
-    assert m.gain_margin_frequency_rad_s == pytest.approx(math.pi / ts, rel=1e-12)
+    assert m.gain_margin_frequency_rad_per_s == pytest.approx(math.pi / ts, rel=1e-12)
     assert m.peak_sensitivity == pytest.approx(2 / (2 - k), rel=1e-9)
     theta_bw = math.acos(1 - k ** 2 / (2 * (1 - k)))
-    assert m.bandwidth_rad_s == pytest.approx(theta_bw / ts, rel=1e-9)
+    assert m.bandwidth_rad_per_s == pytest.approx(theta_bw / ts, rel=1e-9)
     assert m.sample_time_s == ts
 
 
@@ -228,9 +228,9 @@ def test_margins_all_crossings_match_python_control_continuous():
         gm, pm, sm, w180, wc, _ = control.stability_margins(loop, returnall=True)
         # Polynomial roots (python-control) against root-finding on the response (here).
         np.testing.assert_allclose(m.gain_margins, gm, rtol=1e-8)
-        np.testing.assert_allclose(m.gain_margin_frequencies_rad_s, w180, rtol=1e-8)
+        np.testing.assert_allclose(m.gain_margin_frequencies_rad_per_s, w180, rtol=1e-8)
         np.testing.assert_allclose(m.phase_margins_deg, pm, rtol=1e-8)
-        np.testing.assert_allclose(m.crossover_frequencies_rad_s, wc, rtol=1e-8)
+        np.testing.assert_allclose(m.crossover_frequencies_rad_per_s, wc, rtol=1e-8)
         assert m.closed_loop_stable is stable
         # The minima: GM of smallest |dB|, PM of smallest magnitude (as python-control).
         gm_min, pm_min = control.stability_margins(loop)[:2]
@@ -249,9 +249,9 @@ def test_margins_all_crossings_match_python_control_discrete():
         gm, pm, sm, w180, wc, _ = control.stability_margins(loop, returnall=True)
     # python-control interpolates a sampled response (FRD): agreement to ~1e-7.
     np.testing.assert_allclose(m.gain_margins, gm, rtol=1e-6)
-    np.testing.assert_allclose(m.gain_margin_frequencies_rad_s, w180, rtol=1e-6)
+    np.testing.assert_allclose(m.gain_margin_frequencies_rad_per_s, w180, rtol=1e-6)
     np.testing.assert_allclose(m.phase_margins_deg, pm, rtol=1e-6)
-    np.testing.assert_allclose(m.crossover_frequencies_rad_s, wc, rtol=1e-6)
+    np.testing.assert_allclose(m.crossover_frequencies_rad_per_s, wc, rtol=1e-6)
     assert m.delay_margins_samples == pytest.approx(
         [math.radians(p) / w / 0.01 for p, w in zip(pm, wc)], rel=1e-6)
     assert m.peak_sensitivity == pytest.approx(1 / np.min(sm), rel=1e-5)
@@ -262,7 +262,7 @@ def test_margins_crossing_at_zero_frequency():
     # L = -0.5 / (s + 1) is real and negative at w = 0: GM = 2 there (python-control and
     # allmargin report the same), and |L| < 1 everywhere: no phase margin.
     m = loop_margins(-0.5 / (s + 1))
-    assert m.gain_margins == (2.0,) and m.gain_margin_frequencies_rad_s == (0.0,)
+    assert m.gain_margins == (2.0,) and m.gain_margin_frequencies_rad_per_s == (0.0,)
     assert m.phase_margins_deg == () and math.isinf(m.phase_margin_deg)
     assert m.closed_loop_stable          # the closed-loop pole at -0.5
 
@@ -286,9 +286,9 @@ def test_sensitivity_table_relative_changes():
     table = sensitivity_table(rows, nominal=1.0, value_name="tau_s")
     assert table.index.name == "tau_s" and table.index.tolist() == [0.5, 1.0, 2.0]
     # Rise time is proportional to tau: -50 % and +100 % (to the interpolation's 1e-6).
-    np.testing.assert_allclose(table["rise_time_s_change_pct"], [-50.0, 0.0, 100.0], atol=1e-3)
+    np.testing.assert_allclose(table["rise_time_s_change_percent"], [-50.0, 0.0, 100.0], atol=1e-3)
     assert table.loc[1.0, "rise_time_s"] == pytest.approx(math.log(9), abs=1e-5)
-    assert table["overshoot_pct_change_pct"].isna().all()      # nominal 0: no relative change
+    assert table["overshoot_percent_change_percent"].isna().all()      # nominal 0: no relative change
     with pytest.raises(DesignError, match="nominal: expected one of the swept values"):
         sensitivity_table(rows, nominal=3.0)
     with pytest.raises(DesignError, match="results_by_value"):

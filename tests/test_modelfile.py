@@ -1,6 +1,7 @@
 """Model files (JSON, versioned, no pickle) and the foreign-file reader behind the real data."""
 
 import json
+from pathlib import Path
 
 import control
 import numpy as np
@@ -51,9 +52,21 @@ def test_state_space_and_continuous(tmp_path):
 
 def test_greybox_round_trip(tmp_path):
     p = load_params().replace("cylinder", coulomb_friction_N=812.5)
-    g = GreyBoxModel(p, {"coulomb_friction_N": 812.5}, {"coulomb_friction_N": 3.1}, np.eye(1), {"free": ["coulomb_friction_N"]})
-    back = load_model(save_model(tmp_path / "g.json", g))
-    assert back.params.cylinder.coulomb_friction_N == 812.5 and back.std_errors["coulomb_friction_N"] == 3.1
+    g = GreyBoxModel(p, {"coulomb_friction": 812.5}, {"coulomb_friction": 3.1}, np.eye(1), {"free": ["coulomb_friction"]})
+    path = save_model(tmp_path / "g.json", g)
+    content = json.loads(Path(path).read_text())
+    # In the file the estimates carry their units; read back they are named as fitted.
+    assert content["estimates"] == {"coulomb_friction_N": 812.5}
+    back = load_model(path)
+    assert back.params.cylinder.coulomb_friction_N == 812.5 and back.std_errors["coulomb_friction"] == 3.1
+
+
+def test_greybox_file_with_an_unknown_estimate_names_it(tmp_path):
+    g = GreyBoxModel(load_params(), {"extend": 7e11}, {"extend": 1e9}, np.eye(1), {})
+    path = Path(save_model(tmp_path / "g.json", g))
+    path.write_text(path.read_text().replace("extend_Pa_s2_per_m6", "stretch"))
+    with pytest.raises(ModelFileError, match="estimates.'stretch': not a free parameter"):
+        load_model(path)
 
 
 @pytest.mark.parametrize("content, message", [

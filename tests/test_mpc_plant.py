@@ -86,6 +86,6 @@ def test_step_settles_on_the_nonlinear_plant(design, case):
     # and the stroke-rate weight set the approach, not the input weight)
     assert v.settling_time_s < 0.7
     # 1 %: measured under 0.06 %, the stroke-rate weight damps the approach
-    assert v.overshoot_pct < 1.0
+    assert v.overshoot_percent < 1.0
     # measured 2-9 um (the verdict's limit-cycle line is 10 um): the friction at rest
     assert v.tail_peak_to_peak_m <= 10e-6

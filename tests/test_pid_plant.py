@@ -46,7 +46,7 @@ def test_nominal_step_settles_with_little_overshoot(design):
     _, v = _verdict(ctl, PARAMS)
     assert v.passed and v.status == "settled", (name, v.failures)
     # Measured 2.3 % (PI) and 3.6 % (PID); pidtune's 60 deg design overshot by 35 %.
-    assert v.overshoot_pct < 10.0, (name, v.overshoot_pct)
+    assert v.overshoot_percent < 10.0, (name, v.overshoot_percent)
     # Within the 40 s run with a reserve of a quarter (measured 20 s PI, 21 s PID).
     assert v.settling_time_s < 30.0, (name, v.settling_time_s)
 

@@ -256,8 +256,8 @@ def test_loop_figures():
 def test_design_job_sweep_figure():
     from tlw.design_job import _plot_sweep
 
-    sweep = pd.DataFrame({"mass_factor": [0.5, 1.0, 2.0], "iae": [1e-3, 2e-3, 4e-3],
-                          "overshoot_pct": [1.0, 2.0, 5.0], "passed": [True, True, False]})
+    sweep = pd.DataFrame({"mass_factor": [0.5, 1.0, 2.0], "iae_m_s": [1e-3, 2e-3, 4e-3],
+                          "overshoot_percent": [1.0, 2.0, 5.0], "passed": [True, True, False]})
     _assert_well_labelled(_plot_sweep({"pi": SimpleNamespace(mass_sweep=sweep),
                                        "lqr": SimpleNamespace(mass_sweep=sweep * 1.1)}))
 
@@ -271,7 +271,7 @@ def _traces(n_scenarios: int) -> dict:
 
 def _runs() -> pd.DataFrame:
     rows = [{"controller": c, "kind": k, "mass_factor": m, "diverged": False, "verdict_passed": m < 2,
-             "overshoot_pct": 2.0 * m, "settling_time_s": 0.3 * m, "iae": 1e-3 * m, "abs_offset_m": 1e-4}
+             "overshoot_percent": 2.0 * m, "settling_time_s": 0.3 * m, "iae_m_s": 1e-3 * m, "abs_offset_m": 1e-4}
             for c in ("pi", "lqr") for k, m in (("nominal", 1.0), ("grid", 0.5), ("grid", 2.0))]
     return pd.DataFrame(rows)
 
@@ -284,7 +284,7 @@ def _runs() -> pd.DataFrame:
     lambda: report_plots.plot_margins({"pi": {"phase_margin_deg": 60.0, "gain_margin_dB": 12.0,
                                               "peak_sensitivity": 1.4}, "mpc": None}),
     lambda: report_plots.plot_ranking(pd.DataFrame({"rank": [1, 2], "controller": ["lqr", "pi"],
-                                                    "worst_iae": [1e-3, 2e-3]})),
+                                                    "worst_iae_m_s": [1e-3, 2e-3]})),
 ], ids=["steps", "steps_many", "steps_worst", "metrics_vs_mass", "margins", "ranking"])
 def test_report_figures(make):
     _assert_well_labelled(make())

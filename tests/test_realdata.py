@@ -93,9 +93,9 @@ def test_emps_inverse_dynamics_reproduces_the_reference():
     for name in ("mass_kg", "viscous_friction_N_s_per_m", "coulomb_friction_N", "force_offset_N"):
         assert getattr(dyn, name) == pytest.approx(ref[name], rel=2e-5), name
     # Force relative errors, published to 2 decimals: 4.08 % (estimation), 5.98 % (cross-test).
-    assert dyn.relative_error_pct == pytest.approx(ref["force_relative_error_pct"], abs=0.005)
-    cross = dyn.force_relative_error_pct(val.y[:, 0], loop.drive_gain_N_per_V * val.u[:, 0], val.dt_s)
-    assert cross == pytest.approx(ref["force_relative_error_cross_test_pct"], abs=0.005)
+    assert dyn.relative_error_percent == pytest.approx(ref["force_relative_error_percent"], abs=0.005)
+    cross = dyn.force_relative_error_percent(val.y[:, 0], loop.drive_gain_N_per_V * val.u[:, 0], val.dt_s)
+    assert cross == pytest.approx(ref["force_relative_error_cross_test_percent"], abs=0.005)
     # Why not Savitzky-Golay 20 ms / 40 ms windows: they flatten the bang-bang acceleration and
     # overstate the mass (measured 99.6 kg, +4.8 %); 3 % is well clear of the estimate's 0.1 % std.
     v = derivative(est.y[:, 0], est.dt_s, order=1, window_s=0.02)
@@ -149,7 +149,7 @@ def test_emps_closed_loop_reproduces_the_validation_record():
     # one sample; here the record's vir(k) follows from qm(k)).
     q_f = filtered_derivatives(val.y[:, 0], val.dt_s)[0][49:]
     relerr = 100 * np.linalg.norm(q_f - run.position_m[49:]) / np.linalg.norm(q_f)
-    assert relerr < realdata.EMPS_REFERENCE["closed_loop_position_relative_error_pct"]
+    assert relerr < realdata.EMPS_REFERENCE["closed_loop_position_relative_error_percent"]
     # Pulses taken as 5 N of force instead of 5 V of command: 0.090 mm, 36x worse.
     wrong = realdata.simulate_emps_loop(dyn, loop, val.u[:, 1], val.dt_s, position0_m=val.y[0, 0],
                                         pulse_V=pulses / loop.drive_gain_N_per_V)

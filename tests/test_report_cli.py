@@ -9,6 +9,7 @@ from tlw.cli import main
 from tlw.plant.standdata import read_stand_csv
 from tlw.report.verdicts import FAILURE_KINDS
 from tlw.report.worst import WORST_COLUMNS
+from tlw.plant.key_names import unitless_keys
 
 STUDY = """
 controllers = ["pi", "lqr"]
@@ -38,10 +39,10 @@ def test_gate_and_outputs(capsys, tmp_path):
     strict = tmp_path / "strict.toml"
     strict.write_text("[limits]\nmax_abs_offset_m = 1e-9\n")
     lax = tmp_path / "lax.toml"
-    lax.write_text("[limits]\nmax_overshoot_pct = 1000.0\n")
+    lax.write_text("[limits]\nmax_overshoot_percent = 1000.0\n")
     every = '", "'.join(FAILURE_KINDS)
     lenient = tmp_path / "lenient.toml"
-    lenient.write_text(f'allowed_verdicts = ["{every}"]\n[limits]\nmax_overshoot_pct = 1000.0\n')
+    lenient.write_text(f'allowed_verdicts = ["{every}"]\n[limits]\nmax_overshoot_percent = 1000.0\n')
     work = tmp_path / "runs"          # one study, three specifications: the runs are reused
     code, out, err = run(capsys, "report", "--study", study, "--spec", strict, "--out",
                          tmp_path / "a", "--workdir", work, "--json")
@@ -62,6 +63,7 @@ def test_gate_and_outputs(capsys, tmp_path):
     failed = [r for r in spec["table"] if not r["passed"]]
     assert len(failed) == n_bad and all(r["failed_limits"].startswith("verdict ") for r in failed)
     data = json.loads((tmp_path / "b" / "runs.json").read_text())
+    assert unitless_keys(data) == [] and unitless_keys(spec) == []
     assert len(data["failures"]) == n_bad
     assert sum(v["n_failed"] for v in data["verdicts"]) == n_bad
     html = (tmp_path / "b" / "report.html").read_text()

@@ -56,10 +56,10 @@ def _runs(names):
                 controller=name, scenario_id=sid, kind=kind, payload_kg=100.0 * (mf - 1.0),
                 mass_factor=mf, external_force_N=0.0, supply_pressure_Pa=2.0e7,
                 coulomb_friction_N=920.0, viscous_friction_N_s_per_m=1000.0, noise_scale=1.0,
-                seed=j, abs_offset_m=1e-4 * (i + 1) * mf, overshoot_pct=2.0 * (i + 1) * mf,
+                seed=j, abs_offset_m=1e-4 * (i + 1) * mf, overshoot_percent=2.0 * (i + 1) * mf,
                 rise_time_s=0.1 * mf, settling_time_s=(np.nan if (i == 1 and sid == "c1")
                                                        else 0.3 * mf + 0.1 * i),
-                iae=1e-3 * (1 + i) * mf, itae=1e-4 * mf, control_energy_V2_s=5.0 * mf,
+                iae_m_s=1e-3 * (1 + i) * mf, itae_m_s2=1e-4 * mf, control_energy_V2_s=5.0 * mf,
                 saturation_time_s=0.0, diverged=(i == 2 and sid == "c1")))
     return pd.DataFrame(rows)
 
@@ -76,9 +76,9 @@ def _traces(names):
 
 def make_study(names=("pi", "lqr", EVIL)):
     margins = {n: {"phase_margin_deg": 60.0 - 10 * i, "gain_margin_dB": 12.0 - i,
-                   "crossover_frequency_rad_s": 8.0, "gain_margin_frequency_rad_s": 30.0,
+                   "crossover_frequency_rad_per_s": 8.0, "gain_margin_frequency_rad_per_s": 30.0,
                    "delay_margin_s": 0.1, "peak_sensitivity": 1.3 + 0.1 * i,
-                   "bandwidth_rad_s": 12.0, "closed_loop_stable": True}
+                   "bandwidth_rad_per_s": 12.0, "closed_loop_stable": True}
                for i, n in enumerate(names[:-1])}
     margins[names[-1]] = None
     settings = {"assumptions": f"Step of 10 mm at 0.2 s; {EVIL} survives escaping.",
@@ -95,16 +95,16 @@ def make_spec(study, limit_iae=2.5e-3):
     except ImportError:
         pass
     else:
-        return Specification.from_toml({"limits": {"max_iae": limit_iae}}).check(study)
+        return Specification.from_toml({"limits": {"max_iae_m_s": limit_iae}}).check(study)
     runs = study.runs
-    ok = (runs["iae"] <= limit_iae) & ~runs["diverged"]
-    fails = [[] if o else (["max_iae"] + (["diverged"] if d else [])) for o, d in
+    ok = (runs["iae_m_s"] <= limit_iae) & ~runs["diverged"]
+    fails = [[] if o else (["max_iae_m_s"] + (["diverged"] if d else [])) for o, d in
              zip(ok, runs["diverged"])]
     table = pd.DataFrame({"controller": runs["controller"], "scenario_id": runs["scenario_id"],
                           "passed": ok, "failed_limits": [", ".join(f) for f in fails]})
     by = table.groupby("controller", sort=False)["passed"].all().reset_index()
     return types.SimpleNamespace(passed=bool(ok.all()), table=table, by_controller=by,
-                                 limits={"max_iae": limit_iae})
+                                 limits={"max_iae_m_s": limit_iae})
 
 
 class _Collector(HTMLParser):
@@ -154,7 +154,7 @@ def test_page_parses_with_every_element_closed_and_all_sections(page):
             "spec-table", "margins-table", "verdict"} <= ids
     assert sum(t == "table" for t, _ in p.tags) >= 4       # ranking, spec, margins, settings
     text = " ".join(p.text)
-    assert "FAIL against the specification" in text and "max_iae" in text
+    assert "FAIL against the specification" in text and "max_iae_m_s" in text
     assert "l_ac_m" in text and "1234" in text and np.__version__ in text   # the appendix
 
 
@@ -195,8 +195,8 @@ def test_ranking_score_diverged_last_then_worst_iae(study):
     # EVIL has a diverged run: last despite its IAE; pi (1 mm s per unit mass) beats lqr (2).
     assert list(rk["controller"]) == ["pi", "lqr", EVIL]
     assert list(rk["rank"]) == [1, 2, 3]
-    assert rk.loc[0, "worst_iae"] == pytest.approx(1.5e-3, rel=1e-12)   # mass factor 1.5
-    assert rk.loc[0, "nominal_iae"] == pytest.approx(1e-3, rel=1e-12)
+    assert rk.loc[0, "worst_iae_m_s"] == pytest.approx(1.5e-3, rel=1e-12)   # mass factor 1.5
+    assert rk.loc[0, "nominal_iae_m_s"] == pytest.approx(1e-3, rel=1e-12)
     assert rk.loc[1, "worst_settling_time_s"] == np.inf      # lqr never settles in c1
     assert rk.loc[2, "n_diverged"] == 1
     assert list(rk["spec_passed"]) == [True, False, False]  # limit 2.5 mm s

@@ -128,7 +128,7 @@ def test_linear_scale_when_the_file_says_so(tmp_path):
 
 @pytest.mark.parametrize("std, corr, error, message", [
     # A non-finite standard error is written as null and refused when the file is read.
-    ([np.inf], [[1.0]], ModelFileError, "std_errors.viscous_friction: expected finite numbers"),
+    ([np.inf], [[1.0]], ModelFileError, "std_errors.viscous_friction_N_s_per_m: expected finite numbers"),
     ([1.0], [[2.0]], StudyError, "unit diagonal"),
 ])
 def test_bad_distributions_are_refused(tmp_path, std, corr, error, message):

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from tlw.cli import main
+from tlw.identify.greybox_params import unit_key
 from tlw.identify.modelfile import GreyBoxModel, save_model
 from tlw.plant.params import load_params
 from tlw.report.html import rank_controllers
@@ -59,7 +60,7 @@ def test_tiny_standard_errors_give_the_ranking_without_the_model(capsys, tmp_pat
 
     mc = with_model.runs[with_model.runs["kind"] == "montecarlo"]
     for name, v in est.items():                 # the draws were made, at 1e-9 relative
-        drawn = mc[f"identified_{name}"].to_numpy()
+        drawn = mc[f"identified_{unit_key(name)}"].to_numpy()
         assert np.all(np.abs(drawn / v - 1) < 1e-8)   # 10 standard errors
     assert "grey-box model gb.json" in with_model.settings["design_model"]
     a, b = rank_controllers(plain.runs), rank_controllers(with_model.runs)

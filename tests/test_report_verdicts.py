@@ -27,7 +27,7 @@ ROWS = [
 
 def _study():
     runs = pd.DataFrame(ROWS, columns=["controller", "scenario_id", "kind", "status",
-                                       "verdict_passed", "iae", "overshoot_pct",
+                                       "verdict_passed", "iae_m_s", "overshoot_percent",
                                        "settling_time_s", "diverged"])
     runs["mass_factor"] = 1.0
     runs["abs_offset_m"] = 1e-6
@@ -58,7 +58,7 @@ def test_worst_runs_severity_then_failed_then_iae():
 
 def test_a_failed_verdict_fails_the_controller_unless_allowed():
     study = _study()
-    res = Specification({"max_overshoot_pct": 50.0}).check(study)
+    res = Specification({"max_overshoot_percent": 50.0}).check(study)
     assert not res.passed
     t = res.table.set_index(["controller", "scenario_id"])
     assert t.loc[("pi", "mc-000"), "failed_limits"] == "verdict limit_cycle"
@@ -68,21 +68,21 @@ def test_a_failed_verdict_fails_the_controller_unless_allowed():
     by = res.by_controller.set_index("controller")
     assert by.loc["pi", "n_failed"] == 2 and by.loc["pi", "limit_cycle"] == 1
     assert by.loc["lqr", "failed_scenarios"] == "mc-001"
-    allowed = Specification({"max_overshoot_pct": 50.0},
+    allowed = Specification({"max_overshoot_percent": 50.0},
                             allowed_verdicts=("limit_cycle", "command_chatter")).check(study)
     by = allowed.by_controller.set_index("controller")
     assert by.loc["pi", "passed"] and not by.loc["lqr", "passed"]
     # diverged allowed too: its NaN overshoot still fails the limit
     every = Specification.from_toml({"allowed_verdicts": ["limit_cycle", "command_chatter",
                                                           "diverged"],
-                                     "limits": {"max_overshoot_pct": 50.0}}).check(study)
+                                     "limits": {"max_overshoot_percent": 50.0}}).check(study)
     t = every.table.set_index(["controller", "scenario_id"])
-    assert t.loc[("lqr", "mc-001"), "failed_limits"] == "max_overshoot_pct (NaN > 50 %)"
+    assert t.loc[("lqr", "mc-001"), "failed_limits"] == "max_overshoot_percent (NaN > 50 %)"
 
 
 def test_unknown_allowed_verdict_is_an_error():
     with pytest.raises(SpecError, match="allowed_verdicts: unknown failure kind 'wobbly'"):
-        Specification.from_toml({"allowed_verdicts": ["wobbly"], "limits": {"max_iae": 1.0}})
+        Specification.from_toml({"allowed_verdicts": ["wobbly"], "limits": {"max_iae_m_s": 1.0}})
 
 
 def test_ranking_counts_diverged_then_failed_verdicts():
@@ -99,7 +99,7 @@ def test_ranking_counts_diverged_then_failed_verdicts():
 
 def test_page_lists_every_failed_run():
     study = _study()
-    page = render_report(study, Specification({"max_overshoot_pct": 50.0}).check(study))
+    page = render_report(study, Specification({"max_overshoot_percent": 50.0}).check(study))
     assert 'id="verdict-table"' in page and 'id="failures-table"' in page
     assert "Failed runs (3 of 8)" in page
     for text in ("limit cycle: 20 um", "command chatter: 9/s", "diverged: error reached 40 mm"):

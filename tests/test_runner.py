@@ -87,7 +87,7 @@ def test_nonlinear_p_control_reaches_the_set_position(params):
     # the holding creep is 0.8 mm/s): the loop ends within a few mm of 2.1 m.
     assert abs(res.stroke_m[-1] - 2.1) < 3e-3
     m = res.step_metrics()
-    assert m.abs_offset < 3e-3 and m.overshoot_pct < 1.0 and m.settling_time_s < 3.0
+    assert m.abs_offset_m < 3e-3 and m.overshoot_percent < 1.0 and m.settling_time_s < 3.0
     # Deterministic for a seed; another seed gives other noise.
     again = run_closed_loop(ctrl, params, scenario)
     np.testing.assert_array_equal(again.measured, res.measured)
@@ -192,13 +192,13 @@ def test_sweeps(params):
     assert not np.array_equal(runs[0][1].stroke_m, runs[1][1].stroke_m)
     table = sweep_load_mass(ctrl, params, scenario, factors=[0.5, 2.0], as_frame=True)
     assert table.index.tolist() == [0.5, 1.0, 2.0] and table.index.name == "mass_factor"
-    assert table.loc[1.0, "iae_change_pct"] == 0.0
+    assert table.loc[1.0, "iae_m_s_change_percent"] == 0.0
     payload = sweep_load_mass(lambda p: Proportional(5.0, dead_zone_V=0.3), params, scenario,
                               masses_kg=[100.0])
     assert payload[0][1].settings["controller"]["controller"] == "P"
     forces = sweep_external_force(ctrl, params, scenario, forces_N=[-1000.0, 1000.0], as_frame=True)
     assert forces.index.tolist() == [-1000.0, 0.0, 1000.0]
-    assert forces.loc[0.0, "abs_offset_change_pct"] == 0.0
+    assert forces.loc[0.0, "abs_offset_m_change_percent"] == 0.0
 
 
 @pytest.mark.parametrize("kwargs, match", [

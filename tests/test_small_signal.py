@@ -33,7 +33,7 @@ def assert_recovers_the_operating_point(summary: dict, op: dict, f_min_Hz: float
     assert summary["resonance_rad_per_s"] == pytest.approx(wn, rel=0.05)
     assert summary["damping"] == pytest.approx(zeta, rel=0.30)
     if summary["low_frequency_rad_per_s"] >= 2 * np.pi * f_min_Hz:
-        assert summary["gain_at_low_frequency"] == pytest.approx(gain, rel=0.10)
+        assert summary["low_frequency_gain_m_per_V"] == pytest.approx(gain, rel=0.10)
 
 
 def _truth(op: dict, w_rad_per_s: float):

@@ -23,7 +23,7 @@ def _study(margins=None):
         ("lqr", "corner-00", "corner", 1.5, 2e-6, 0.3, False),
         ("lqr", "corner-01", "corner", math.nan, math.nan, math.nan, True),  # diverged
     ]
-    runs = pd.DataFrame(rows, columns=["controller", "scenario_id", "kind", "overshoot_pct",
+    runs = pd.DataFrame(rows, columns=["controller", "scenario_id", "kind", "overshoot_percent",
                                        "abs_offset_m", "settling_time_s", "diverged"])
     if margins is None:
         margins = {"pi": {"phase_margin_deg": 60.0, "gain_margin_dB": 6.0},
@@ -31,7 +31,7 @@ def _study(margins=None):
     return StudyResult(runs, {}, margins, {})
 
 
-LIMITS = {"max_overshoot_pct": 10.0, "max_abs_offset_m": 1e-4, "max_settling_time_s": 1.0}
+LIMITS = {"max_overshoot_percent": 10.0, "max_abs_offset_m": 1e-4, "max_settling_time_s": 1.0}
 
 
 def test_rows_pass_and_fail_with_the_failing_limit_named():
@@ -40,24 +40,24 @@ def test_rows_pass_and_fail_with_the_failing_limit_named():
     t = res.table.set_index(["controller", "scenario_id"])
     assert t.loc[("pi", "nominal"), "passed"]
     assert not t.loc[("pi", "corner-00"), "passed"]
-    assert t.loc[("pi", "corner-00"), "failed_limits"] == "max_overshoot_pct (12 > 10 %)"
+    assert t.loc[("pi", "corner-00"), "failed_limits"] == "max_overshoot_percent (12 > 10 %)"
     assert t.loc[("pi", "corner-01"), "failed_limits"] == "max_settling_time_s (NaN > 1 s)"
     assert t.loc[("lqr", "corner-01"), "failed_limits"] == "diverged"
     assert t.loc[("lqr", "corner-00"), "passed"]
     by = res.by_controller.set_index("controller")
     assert by.loc["pi", "n_failed"] == 2 and not by.loc["pi", "passed"]
-    assert by.loc["pi", "failed_limits"] == "max_overshoot_pct, max_settling_time_s"
+    assert by.loc["pi", "failed_limits"] == "max_overshoot_percent, max_settling_time_s"
     assert by.loc["lqr", "failed_limits"] == "diverged"
     text = res.summary()
     assert text.splitlines()[0] == "acceptance: FAIL"
-    assert "max_overshoot_pct" in text
+    assert "max_overshoot_percent" in text
 
 
 def test_everything_passes_under_loose_limits():
     study = _study()
     study.runs.loc[study.runs["diverged"], "diverged"] = False
-    study.runs.loc[5, ["overshoot_pct", "settling_time_s"]] = [1.0, 0.5]
-    res = Specification({"max_overshoot_pct": 50.0, "max_settling_time_s": 5.0}).check(
+    study.runs.loc[5, ["overshoot_percent", "settling_time_s"]] = [1.0, 0.5]
+    res = Specification({"max_overshoot_percent": 50.0, "max_settling_time_s": 5.0}).check(
         StudyResult(study.runs.drop(index=2), {}, study.margins, {}))
     assert res.passed
     assert res.by_controller["passed"].all()
@@ -83,20 +83,20 @@ def test_controller_without_margins_is_not_applicable():
 
 def test_spec_from_toml_file(tmp_path):
     path = tmp_path / "spec.toml"
-    path.write_text('name = "gate"\n[limits]\nmax_overshoot_pct = 5\nmin_phase_margin_deg = 45\n')
+    path.write_text('name = "gate"\n[limits]\nmax_overshoot_percent = 5\nmin_phase_margin_deg = 45\n')
     spec = Specification.from_toml(path)
-    assert spec.name == "gate" and dict(spec.limits) == {"max_overshoot_pct": 5.0,
+    assert spec.name == "gate" and dict(spec.limits) == {"max_overshoot_percent": 5.0,
                                                          "min_phase_margin_deg": 45.0}
     assert set(spec.to_dict()["limits"]) <= set(RUN_LIMITS) | set(MARGIN_LIMITS)
 
 
 @pytest.mark.parametrize("data, message", [
-    ({"limits": {"max_overshot_pct": 5}}, "unknown key 'max_overshot_pct'"),
-    ({"limit": {"max_overshoot_pct": 5}}, "specification: unknown key 'limit'"),
+    ({"limits": {"max_overshot_percent": 5}}, "unknown key 'max_overshot_percent'"),
+    ({"limit": {"max_overshoot_percent": 5}}, "specification: unknown key 'limit'"),
     ({"name": "x"}, "expected a \\[limits\\] table"),
     ({"limits": {}}, "at least one limit"),
-    ({"limits": {"max_iae": "small"}}, "limits.max_iae: expected a finite number"),
-    ({"limits": {"max_iae": True}}, "limits.max_iae: expected a finite number"),
+    ({"limits": {"max_iae_m_s": "small"}}, "limits.max_iae_m_s: expected a finite number"),
+    ({"limits": {"max_iae_m_s": True}}, "limits.max_iae_m_s: expected a finite number"),
     ({"limits": 3}, "limits: expected a table"),
 ])
 def test_spec_errors_are_one_line_and_name_the_key(data, message):
@@ -115,5 +115,5 @@ def test_spec_file_errors(tmp_path):
 
 
 def test_limit_on_a_missing_column():
-    with pytest.raises(SpecError, match="no column 'iae'"):
-        Specification({"max_iae": 1.0}).check(_study())
+    with pytest.raises(SpecError, match="no column 'iae_m_s'"):
+        Specification({"max_iae_m_s": 1.0}).check(_study())

@@ -245,7 +245,7 @@ def test_json_and_csv(local_run):
     assert back.margins["pi"]["gain_margin_dB"] == res.margins["pi"]["gain_margin_dB"]
     csv = pd.read_csv(io.StringIO(res.to_csv()))
     # %.17g round-trips a double exactly
-    np.testing.assert_array_equal(csv["iae"].to_numpy(), res.runs["iae"].to_numpy())
+    np.testing.assert_array_equal(csv["iae_m_s"].to_numpy(), res.runs["iae_m_s"].to_numpy())
 
 
 def test_dask_local_cluster_identical(local_run, tmp_path):

@@ -47,7 +47,7 @@ def test_first_order_settles_with_closed_form_figures():
     # interpolation between 1 ms samples errs by < 1e-5 s here.
     assert v.rise_time_s == pytest.approx(tau * math.log(9), abs=1e-5)
     assert v.settling_time_s == pytest.approx(tau * math.log(50), abs=1e-5)
-    assert v.overshoot_pct == 0.0
+    assert v.overshoot_percent == 0.0
     # exp(-58) of the step: the offset is zero and below the encoder's resolution.
     assert abs(v.offset_m) < 1e-15 and v.offset_below_resolution
 
@@ -59,7 +59,7 @@ def test_overshoot_is_against_the_reference_not_the_output():
         return STEP * np.where(x < 0.5, 1.3 * np.minimum(x / 0.25, 1.0), 0.8)
     t, r, y = _record(resp)
     v = _judge(t, r, y)
-    assert v.overshoot_pct == pytest.approx(30.0, abs=1e-9)
+    assert v.overshoot_percent == pytest.approx(30.0, abs=1e-9)
     assert v.status == "not_settled" and not v.passed
     assert v.settling_time_s is None and v.offset_m is None
     assert any(f.startswith("not settled") for f in v.failures)

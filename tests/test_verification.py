@@ -60,7 +60,7 @@ def test_disk_margin_closed_form_continuous(k):
     alpha = 2.0 / math.sqrt(1.0 + 4.0 * k)
     # 1e-7: the peak is refined to ~1e-5 in frequency, alpha's error is second order in it.
     assert dm.alpha == pytest.approx(alpha, rel=1e-7)
-    assert dm.frequency_rad_s == pytest.approx(math.sqrt(k), rel=1e-3)   # flat maximum
+    assert dm.frequency_rad_per_s == pytest.approx(math.sqrt(k), rel=1e-3)   # flat maximum
     assert dm.phase_margin_deg == pytest.approx(math.degrees(2 * math.atan(alpha / 2)), rel=1e-7)
     lo, hi = dm.gain_range
     assert lo * hi == pytest.approx(1.0, rel=1e-12)        # balanced: symmetric in dB
@@ -73,7 +73,7 @@ def test_disk_margin_closed_form_discrete():
     k, ts = 0.5, 0.01
     dm = disk_margin(control.tf([k], [1.0, -1.0], ts))
     assert dm.alpha == pytest.approx(2 * (2 - k) / (2 + k), rel=1e-9)     # the grid ends at pi/T
-    assert dm.frequency_rad_s == pytest.approx(math.pi / ts, rel=1e-12)
+    assert dm.frequency_rad_per_s == pytest.approx(math.pi / ts, rel=1e-12)
 
 
 def test_disk_margin_integrator_is_two():
@@ -306,10 +306,10 @@ def _reference_disk_margin(loop, omega):
 
 def _figures(v):
     return [(p.label, p.spectral_radius, p.feedback_spectral_radius, p.gain_margin_dB,
-             p.gain_margin_frequency_rad_s, p.phase_margin_deg, p.crossover_frequency_rad_s,
-             p.delay_margin_s, p.disk.alpha, p.disk.frequency_rad_s, p.peak_sensitivity,
-             p.peak_sensitivity_frequency_rad_s, p.peak_complementary,
-             p.peak_complementary_frequency_rad_s) for p in v.points]
+             p.gain_margin_frequency_rad_per_s, p.phase_margin_deg, p.crossover_frequency_rad_per_s,
+             p.delay_margin_s, p.disk.alpha, p.disk.frequency_rad_per_s, p.peak_sensitivity,
+             p.peak_sensitivity_frequency_rad_per_s, p.peak_complementary,
+             p.peak_complementary_frequency_rad_per_s) for p in v.points]
 
 
 def test_batched_response_is_python_controls(pi_verification):
@@ -346,7 +346,7 @@ def test_figures_match_python_controls_path(params, dm, name, monkeypatch):
     assert all(not isinstance(p.loop, verification._BatchedStateSpace) for p in slow.points)
     for p in slow.points:
         alpha, w_pk = _reference_disk_margin(p.loop, verification.frequency_grid(p.loop))
-        assert (p.disk.alpha, p.disk.frequency_rad_s) == pytest.approx((alpha, w_pk), rel=1e-12)
+        assert (p.disk.alpha, p.disk.frequency_rad_per_s) == pytest.approx((alpha, w_pk), rel=1e-12)
     # 1e-9: the same arithmetic for the PI; for the others two realisations of one loop,
     # which differ in rounding only (<= 5e-13 measured on all seven plant points).
     for a, b in zip(_figures(fast), _figures(slow)):
