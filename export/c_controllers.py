@@ -31,7 +31,8 @@ from tlw.design.statefb import StateFeedback
 from tlw.export.provenance import PRECISIONS, Provenance, check_c_target
 from tlw.plant.atomic import atomic_write_group
 
-__all__ = ["ExportError", "PRECISIONS", "FLOAT_ERROR_V", "write_controller_c", "packed_law"]
+__all__ = ["ExportError", "PRECISIONS", "FLOAT_ERROR_V", "write_controller_c", "packed_law",
+           "delay_line_start"]
 
 
 #: The float variant's largest command difference from the double one [V], rounded up, on the
@@ -396,8 +397,13 @@ static real law_db(const real *restrict fp, const int *restrict ip, real *restri
             acc += fp[o_c + i] * xm[i];
         cs[c_xi] += ts * (acc - zd[0]);
     }
-    matvec_sparse(fp + o_ag, ip + o_ptr, ip + o_col, ng, cs + c_g, g_new);
-    for (i = 0; i < ng; i++)
+    /* The reference path g+ = A_g g + B_g r. Its rows from DB_SHIFT on are a delay line
+       (one entry 1 at the column before, no B_g): shifted in place, which gives the same
+       numbers as the product (1 * g + 0 * r = g) without its indexing. */
+    matvec_sparse(fp + o_ag, ip + o_ptr, ip + o_col, DB_SHIFT, cs + c_g, g_new);
+    for (i = ng - 1; i >= DB_SHIFT; i--)
+        cs[c_g + i] = cs[c_g + i - 1];
+    for (i = 0; i < DB_SHIFT; i++)
         cs[c_g + i] = g_new[i] + fp[o_bg + i] * r;
     for (i = 0; i < n; i++) {
         acc = LIT(0.0);
@@ -526,6 +532,32 @@ _DESCRIPTION = {
 }
 
 
+def delay_line_start(fp: np.ndarray, ip: np.ndarray) -> int:
+    """The first row of the dead-beat's reference path from which every row only delays the
+    row before (A_g's one entry 1 at the column before, B_g 0); the number of rows if the last
+    is not such a row. The C shifts those rows in place instead of multiplying them.
+
+    Parameters
+    ----------
+    fp, ip : ndarray
+        The law's packed float and integer arrays (:func:`packed_law`, the layout of
+        :func:`tlw.design.fastlaws.db_arrays`).
+    """
+    n, ny, ng, nnz = (int(v) for v in ip[:4])
+    ptr = ip[4 + ny:4 + ny + ng + 1]
+    cols = ip[4 + ny + ng + 1:4 + ny + ng + 1 + nnz]
+    o_bg = n * n + n + ny * n + n * ny + n + n + ng + n * ng
+    o_ag = o_bg + ng + n * n + n
+    start = ng
+    for i in range(ng - 1, 0, -1):
+        q = int(ptr[i])
+        if not (ptr[i + 1] - q == 1 and cols[q] == i - 1 and fp[o_ag + q] == 1.0
+                and fp[o_bg + i] == 0.0):
+            break
+        start = i
+    return start
+
+
 def _work_size(kind: str, ip: np.ndarray) -> int:
     if kind == "statefb":
         return 3 + int(ip[1]) + int(ip[0])
@@ -629,6 +661,7 @@ def _source(name: str, kind: str, fp, ip, cs0, provenance: Provenance, precision
         enums += [f"SF_{k} = {int(v)}" for k, v in zip(("N", "NY", "MODEL", "AW"), sf[:4])]
     elif kind == "deadbeat":
         enums += [f"DB_{k} = {int(v)}" for k, v in zip(("N", "NY", "NG", "NNZ"), ip[:4])]
+        enums.append(f"DB_SHIFT = {delay_line_start(fp, ip)}")
     return (provenance.c_comment() +
             f"/* {name}: {_DESCRIPTION[kind]} (see {name}.h). */\n"
             f"#include <math.h>\n\n#include \"{name}.h\"\n\n"

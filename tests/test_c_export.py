@@ -24,7 +24,8 @@ from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.design.sweeps import load_mass_variants
 from tlw.design.verdict import judge
-from tlw.export.c_controllers import FLOAT_ERROR_V, ExportError, packed_law, write_controller_c
+from tlw.export.c_controllers import (FLOAT_ERROR_V, ExportError, delay_line_start, packed_law,
+                                      write_controller_c)
 from tlw.export.provenance import Provenance
 from tlw.plant.atomic import OutputExistsError
 from tlw.plant.params import load_params
@@ -207,6 +208,20 @@ def test_float_variant_compiles_and_stays_within_its_stated_error(controllers, r
         res = recorded[name]["nominal"]
         u_py = _replay_python(controllers[name], res)
         assert np.max(np.abs(_replay_c(law, res) - u_py)) <= FLOAT_ERROR_V[kind]
+
+
+def test_the_dead_beat_reference_path_is_shifted_where_it_is_a_delay_line(controllers):
+    kind, fp, ip, _ = packed_law(controllers["deadbeat"])
+    n, ny, ng = (int(v) for v in ip[:3])
+    start = delay_line_start(fp, ip)
+    assert 0 < start < ng // 2                   # the filter's states, then the delay line
+    # A row that is not a pure delay moves the start past it; none at all leaves no shift.
+    o_bg = n * n + n + ny * n + n * ny + n + n + ng + n * ng
+    bent = fp.copy()
+    bent[o_bg + ng - 3] = 1e-3                   # B_g feeds the third row from the end
+    assert delay_line_start(bent, ip) == ng - 2
+    bent[o_bg + ng - 1] = 1e-3
+    assert delay_line_start(bent, ip) == ng
 
 
 def test_refusals(controllers, tmp_path, params):
