@@ -90,7 +90,8 @@ def _add_out(p: argparse.ArgumentParser, what: str) -> None:
 
 def _add_plant_fmu(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-fmu", metavar="FILE",
-                   help="run the closed loops on this FMI 2.0 co-simulation FMU instead of the built-in plant")
+                   help="run the closed loops on this FMI 2.0 FMU (co-simulation, or model exchange "
+                        "integrated by CVode) instead of the built-in plant")
     p.add_argument("--fmu-map", metavar="TOML",
                    help="workbench signals and parameters -> the FMU's variables (default: the names of tlw's own FMU)")
 

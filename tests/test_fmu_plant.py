@@ -45,6 +45,7 @@ def test_closed_loop_on_the_plant_fmu_agrees_with_the_built_in_plant(plant_fmu, 
     controller = build_controller("lqr", design)
     builtin = run_closed_loop(controller, params, scenario, path="python")
     fmu = FmuPlant(plant_fmu)
+    assert fmu.describe()["units"] == []            # it declares every unit in SI
     on_fmu = run_closed_loop(controller, params, scenario, plant_fmu=fmu)
     assert on_fmu.settings["plant"] == "fmu" and on_fmu.settings["fmu"]["guid"] == fmu.guid
     assert on_fmu.time_s.size == builtin.time_s.size
@@ -53,7 +54,7 @@ def test_closed_loop_on_the_plant_fmu_agrees_with_the_built_in_plant(plant_fmu, 
     assert np.max(np.abs(on_fmu.stroke_m - builtin.stroke_m)) < 2e-7
     assert np.max(np.abs(on_fmu.pressures_Pa - builtin.pressures_Pa)) < 1e4     # the noise's sigma
     a, b = builtin.step_metrics(), on_fmu.step_metrics()
-    assert abs(a.offset - b.offset) < 1e-7
+    assert abs(a.offset_m - b.offset_m) < 1e-7
     dt = builtin.settings["sample_time_s"]
     assert abs(a.rise_time_s - b.rise_time_s) <= dt and abs(a.settling_time_s - b.settling_time_s) <= dt
     assert np.isfinite(a.settling_time_s)
@@ -299,11 +300,15 @@ def test_map_errors_name_the_variable(servo, plant_fmu, tmp_path):
     with pytest.raises(DesignError, match="external_force_N"):
         run_closed_loop(PID(40.0, sample_time_s=1e-3), params,
                         Scenario(duration_s=0.2, force_step_N=100.0), plant_fmu=servo_plant)
-    with pytest.raises(FmuPlantError, match="model exchange only"):
-        me = tmp_path / "me.fmu"
-        with zipfile.ZipFile(me, "w") as zf:
-            zf.writestr("modelDescription.xml", _SERVO_XML.replace("<CoSimulation", "<ModelExchange"))
-        FmuPlant(me)
+    me = tmp_path / "me.fmu"                       # model exchange, but no binary in it
+    with zipfile.ZipFile(me, "w") as zf:
+        zf.writestr("modelDescription.xml", _SERVO_XML.replace("<CoSimulation", "<ModelExchange"))
+    me_plant = FmuPlant(me, map_file)
+    assert me_plant.describe()["interface"] == "model exchange"
+    with pytest.raises(FmuPlantError, match="cannot load its model exchange binary"):
+        me_plant.instantiate(params, 1.9)
+    with pytest.raises(FmuPlantError, match="offers model exchange only"):
+        FmuPlant(me, map_file, interface="co-simulation")
     assert issubclass(FmuPlantError, TlwError)
 
 
