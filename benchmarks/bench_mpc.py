@@ -8,7 +8,11 @@ off: the linear plant has none). Only the controller's ``step`` is timed (perf_c
 around the call), after a warm-up run that loads the compiled code.
 
 - ours: ``MPC(solver="active-set")``, the online path (condensed QP, unconstrained check,
-  compiled dual active-set method);
+  compiled dual active-set method warm-started from the last sample's working set), with
+  its iterations per solve;
+- DAQP (``pip install daqp``, a benchmark peer) on the QPs our run solved, called from
+  Python, cold and warm-started from our last sample's active set (as
+  ``bench_mpc_export.py`` does), beside our solver called from Python the same way;
 - ``MPC(solver="osqp-direct")``: the same QP, OSQP called directly (setup once, update q/l/u);
 - plain cvxpy, the Parameter-based problem re-solved each step: with OSQP (warm start, the
   tolerances 1e-9 that make it agree to 1e-6 V) and with Clarabel (the cvxpy path's default);
@@ -42,6 +46,7 @@ def _closed_loop(ctrl: MPC, dm, n: int, record: bool = False):
     y0 = dm.operating_stroke_m
     x = np.zeros(a.shape[0])
     times, inputs, states = np.empty(n), np.empty(n), []
+    ctrl.qps_ = []              # with record: the solved QPs as bench_mpc_export records them
     for k in range(n):
         y = np.array([y0 + c[0] @ x, 0.0, 0.0])
         r = y0 + _reference(k)
@@ -51,6 +56,10 @@ def _closed_loop(ctrl: MPC, dm, n: int, record: bool = False):
         inputs[k] = u
         if record:
             states.append(dict(ctrl.estimate_, u_prev=inputs[k - 1] if k else 0.0))
+            if ctrl.status_log_[-1] == "solved":
+                ctrl.qps_.append((ctrl._q_qp.copy(), ctrl._l.copy(), ctrl._u.copy(),
+                                  ctrl._x_out.copy(), ctrl.active_set_, k,
+                                  int(ctrl._qp_state[1])))
         x = a @ x + b[:, 0] * u
     return times, inputs, states
 
@@ -146,12 +155,26 @@ def bench_mpc() -> dict:
         peers["python-control create_mpc_iosystem"] = pc
     except Exception as exc:  # noqa: BLE001 -- a peer that fails is reported, not fatal
         peers["python-control create_mpc_iosystem"] = {"error": f"{type(exc).__name__}: {exc}"}
+    try:
+        from bench_mpc_export import _daqp_peer, _full_p, _iteration_stats, _ours_on_qps
+        qps = ours.qps_
+        daqp = _daqp_peer(_full_p(ours), ours._a_qp, qps)
+        ours_qp = _ours_on_qps(ours, qps)
+        daqp["ratio_median_wall_over_ours_online_constrained"] = (
+            daqp["wall"]["median_us"] * 1e-6 / float(np.median(t_ours[constrained])))
+        daqp["our_solver_from_python"] = ours_qp
+        peers["daqp (same QPs, from Python)"] = daqp
+        iterations = _iteration_stats([qp[6] for qp in qps])
+    except ImportError as exc:     # daqp is a benchmark peer, not a dependency
+        peers["daqp (same QPs, from Python)"] = {"error": f"{type(exc).__name__}: {exc}"}
+        iterations = None
     cvx = peers["cvxpy Parameter problem, OSQP warm start"]
     return {"benchmark": "mpc_horizon20_1kHz", "unit": "s",
             "figure": float(np.median(t_ours)), "p99": float(np.percentile(t_ours, 99)),
-            "max": float(t_ours.max()), "solver": "active-set (numba Goldfarb-Idnani)",
+            "max": float(t_ours.max()), "solver": "active-set (numba Goldfarb-Idnani, warm-started)",
             "steps": N_STEPS, "constrained_steps": int(constrained.sum()),
             "constrained": _stats(t_ours[constrained]),
+            "iterations_per_solve_warm_started": iterations,
             "qp": ours.describe()["qp_size"], "fallbacks": ours.fallbacks_,
             "peers": peers, "peer": "cvxpy Parameter problem, OSQP warm start",
             "peer_figure": cvx["median"], "ratio_peer_over_ours": cvx["ratio_median_peer_over_ours"],

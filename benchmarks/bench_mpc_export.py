@@ -7,19 +7,22 @@ active: a -6000 N rod-force step at 1 s (the voltage limit) and a 0.7 m step ont
 stroke limit (the soft stroke rows); the catalogue's move profile keeps an ordinary step clear
 of the voltage limit. The recorded references and measurements are replayed through
 
-(a) the online Python path, ``MPC.step`` (``solver="active-set"``), timed with perf_counter
-    around each call; the QP ``(P, q, A, l, u)`` of each step that solves one is recorded;
-(b) the C export, compiled with ``cc -std=c99 -O2`` (and ``-O3 -march=native``) into a small
-    harness that calls
-    ``<name>_step`` on the recorded inputs, each call timed with
-    ``clock_gettime(CLOCK_MONOTONIC)``, the sequence repeated from reset;
+(a) the online Python path, ``MPC.step`` (``solver="active-set"``, each solve warm-started
+    from the last sample's working set), timed with perf_counter around each call; the QP
+    ``(P, q, A, l, u)`` of each step that solves one is recorded with its iterations;
+(b) the C export, compiled with ``cc -std=c99 -O2`` (what the tests use; and ``-O3
+    -march=native``) into a small harness that calls ``<name>_step`` on the recorded inputs,
+    each call timed with ``clock_gettime(CLOCK_MONOTONIC)``, the sequence repeated from reset;
+    its iterations per step are read back (``<name>_last_iterations``);
 (c) DAQP (Arnstrom, Bemporad & Axehill, IEEE TAC 67(8), 2022; ``pip install daqp``, a
     benchmark peer, not a dependency) on the same QPs, called from Python: the call's wall
-    time and DAQP's own ``solve_time``; the input rows and the slack's sign are given to it as
-    simple bounds, the stroke rows as general ones. Its solutions are compared with ours.
+    time and DAQP's own ``solve_time`` and iterations, cold and warm-started from our last
+    sample's active set; the input rows and the slack's sign are given to it as simple
+    bounds, the stroke rows as general ones. Its solutions are compared with ours.
 
 Also timed: the compiled solver alone (:func:`tlw.design.mpc_qp.solve_dual_active_set`)
-called from Python on the same QPs, the peer of (c) on equal terms; and the float variant's
+called from Python on the same QPs in their order, warm-started as the controller does (and
+cold, for the iteration counts), the peer of (c) on equal terms; and the float variant's
 command difference from the double one on the same inputs.
 
 ``python benchmarks/bench_mpc_export.py`` prints the JSON record (about a minute).
@@ -39,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from tlw.design.catalogue import build_controller
-from tlw.design.mpc_qp import STROKE_UNIT_M, solve_dual_active_set
+from tlw.design.mpc_qp import STROKE_UNIT_M, active_set_workspace, solve_dual_active_set
 from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
 from tlw.export.c_mpc import write_mpc_c
@@ -63,7 +66,8 @@ _HARNESS = r"""
 #include <time.h>
 #include "NAME.h"
 
-/* argv: inputs (n, then n x 4 doubles), repeats, times out (n x repeats ns), commands out */
+/* argv: inputs (n, then n x 4 doubles), repeats, times out (n x repeats ns), commands,
+   statuses and iterations out */
 int main(int argc, char** argv)
 {
     FILE* f = fopen(argv[1], "rb");
@@ -74,6 +78,7 @@ int main(int argc, char** argv)
     long long* ns;
     double* cmd;
     int* st;
+    int* its;
     if (argc < 5 || !f || fread(&n, sizeof n, 1, f) != 1) return 1;
     in = malloc(sizeof(double) * 4 * (size_t)n);
     if (fread(in, sizeof(double), 4 * (size_t)n, f) != 4 * (size_t)n) return 1;
@@ -82,6 +87,7 @@ int main(int argc, char** argv)
     ns = malloc(sizeof(long long) * (size_t)n * (size_t)rep);
     cmd = malloc(sizeof(double) * (size_t)n);
     st = malloc(sizeof(int) * (size_t)n);
+    its = malloc(sizeof(int) * (size_t)n);
     NAME_init(&s);
     for (j = 0; j < rep; ++j) {
         NAME_reset(&s);
@@ -93,6 +99,7 @@ int main(int argc, char** argv)
             ns[(size_t)j * n + k] = (t1.tv_sec - t0.tv_sec) * 1000000000LL
                                     + (t1.tv_nsec - t0.tv_nsec);
             st[k] = NAME_last_status(&s) + 10 * NAME_last_fallback(&s);
+            its[k] = NAME_last_iterations(&s);
         }
     }
     f = fopen(argv[3], "wb");
@@ -101,6 +108,7 @@ int main(int argc, char** argv)
     f = fopen(argv[4], "wb");
     fwrite(cmd, sizeof(double), (size_t)n, f);
     fwrite(st, sizeof(int), (size_t)n, f);
+    fwrite(its, sizeof(int), (size_t)n, f);
     fclose(f);
     return 0;
 }
@@ -124,17 +132,18 @@ def _full_p(ctl) -> np.ndarray:
 
 
 def _replay_python(ctl, res):
-    """Per-step times [s], commands, statuses and the QPs of the solved steps."""
+    """Per-step times [s], commands, statuses and the QPs of the solved steps: (q, l, u, our
+    solution, active set, sample, iterations)."""
     ctl.reset()
     times, cmds, qps = [], [], []
-    for r, y in zip(res.reference_m.tolist(), res.measured.tolist()):
+    for k, (r, y) in enumerate(zip(res.reference_m.tolist(), res.measured.tolist())):
         t0 = time.perf_counter()
         u = ctl.step(r, y)
         times.append(time.perf_counter() - t0)
         cmds.append(u)
         if ctl.status_log_[-1] == "solved":
             qps.append((ctl._q_qp.copy(), ctl._l.copy(), ctl._u.copy(), ctl._x_out.copy(),
-                        ctl.active_set_))
+                        ctl.active_set_, k, int(ctl._qp_state[1])))
     return np.array(times), np.array(cmds), list(ctl.status_log_), qps
 
 
@@ -163,8 +172,9 @@ def _run_harness(exe: Path, work: Path, res, repeats: int):
     ns = np.fromfile(path_t, dtype=np.int64).reshape(repeats, n)
     raw = path_u.read_bytes()
     cmds = np.frombuffer(raw[:8 * n], dtype=np.float64)
-    status = np.frombuffer(raw[8 * n:], dtype=np.int32)
-    return ns * 1e-9, cmds, status
+    status = np.frombuffer(raw[8 * n:12 * n], dtype=np.int32)
+    iterations = np.frombuffer(raw[12 * n:], dtype=np.int32)
+    return ns * 1e-9, cmds, status, iterations
 
 
 def _daqp_form(a: np.ndarray):
@@ -184,8 +194,8 @@ def _daqp_peer(p, a, qps):
     bound_row, general = _daqp_form(a)
     a_gen = np.ascontiguousarray(a[general])
     sense = np.zeros(a.shape[1] + general.size, dtype=np.intc)
-    wall, own, diffs, exits = [], [], [], []
-    for q, lo, hi, x_ours, _ in qps:
+    wall, own, diffs, exits, iters, least = [], [], [], [], [], []
+    for q, lo, hi, x_ours, *_ in qps:
         bl = np.concatenate([np.where(bound_row >= 0, lo[np.maximum(bound_row, 0)], -np.inf),
                              lo[general]])
         bu = np.concatenate([np.where(bound_row >= 0, hi[np.maximum(bound_row, 0)], np.inf),
@@ -196,6 +206,8 @@ def _daqp_peer(p, a, qps):
             wall.append(time.perf_counter() - t0)
             own.append(info["solve_time"])
         exits.append(int(exitflag))
+        iters.append(int(info["iterations"]))
+        least.append(min(own[-REPEATS_QP:]))
         diffs.append(float(np.max(np.abs(np.asarray(x) - x_ours))))
     # warm-started with the previous step's active set (sense: 1 active at the upper bound,
     # 3 at the lower one), as an online solver keeping its working set would run
@@ -203,8 +215,8 @@ def _daqp_peer(p, a, qps):
     index[bound_row[bound_row >= 0]] = np.flatnonzero(bound_row >= 0)
     index[general] = a.shape[1] + np.arange(general.size)
     m = a.shape[0]
-    warm, warm_diffs, previous = [], [], ()
-    for q, lo, hi, x_ours, active in qps:
+    warm, warm_wall, warm_diffs, warm_iters, warm_least, previous = [], [], [], [], [], ()
+    for q, lo, hi, x_ours, active, *_ in qps:
         bl = np.concatenate([np.where(bound_row >= 0, lo[np.maximum(bound_row, 0)], -np.inf),
                              lo[general]])
         bu = np.concatenate([np.where(bound_row >= 0, hi[np.maximum(bound_row, 0)], np.inf),
@@ -214,12 +226,23 @@ def _daqp_peer(p, a, qps):
             start[index[j % m]] = 3 if j < m else 1
         for _ in range(REPEATS_QP):
             s = start.copy()
+            t0 = time.perf_counter()
             x, _fval, exitflag, info = daqp.solve(p, q, a_gen, bu, bl, s)
+            warm_wall.append(time.perf_counter() - t0)
             warm.append(info["solve_time"])
         warm_diffs.append(float(np.max(np.abs(np.asarray(x) - x_ours))))
+        warm_iters.append(int(info["iterations"]))
+        warm_least.append(min(warm[-REPEATS_QP:]))
         previous = active
     return {"wall": _stats_us(wall), "solve_time": _stats_us(own),
+            "wall_warm_started": _stats_us(warm_wall),
             "solve_time_warm_started": _stats_us(warm),
+            # the least of the repeats per QP: the peer of the C step's least of repeats
+            "solve_time_least_of_repeats_median_us": float(np.median(least) * 1e6),
+            "solve_time_warm_started_least_of_repeats_median_us":
+                float(np.median(warm_least) * 1e6),
+            "iterations": _iteration_stats(iters),
+            "iterations_warm_started": _iteration_stats(warm_iters),
             "max_abs_solution_difference_warm_started": float(max(warm_diffs)),
             "max_abs_solution_difference": float(max(diffs)),
             "solutions_within_1e-9": int(sum(d <= 1e-9 for d in diffs)), "qps": len(qps),
@@ -227,17 +250,41 @@ def _daqp_peer(p, a, qps):
             "simple_bounds": int((bound_row >= 0).sum()), "general_rows": int(general.size)}
 
 
+def _iteration_stats(iterations) -> dict:
+    it = np.asarray(iterations, float)
+    return {"median": float(np.median(it)), "mean": float(it.mean()),
+            "p99": float(np.percentile(it, 99)), "max": int(it.max())}
+
+
 def _ours_on_qps(ctl, qps):
+    """Our solver called from Python on the QPs in their order, warm-started as the controller
+    does (from the last solve's working set and factor when the QP before was the previous
+    sample's, else cold): the times of ``REPEATS_QP`` passes; the iterations, warm and cold."""
     d = ctl._dense
     x = np.empty(d.p_inv.shape[0])
     max_iter = int(ctl.solver_settings["max_iter"])
-    times = []
-    for q, lo, hi, _, _ in qps:
-        for _ in range(REPEATS_QP):
+    work, state = active_set_workspace(d)
+    times, warm_iters, cold_iters = [], [], []
+    for rep in range(REPEATS_QP):
+        state[0], previous = 0, None
+        for q, lo, hi, _, _, k, _ in qps:
+            if previous != k - 1:
+                state[0] = 0                      # a shortcut step between: a cold start
             t0 = time.perf_counter()
-            solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, lo, hi, max_iter, x)
+            solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, lo, hi, max_iter,
+                                  x, work, state)
             times.append(time.perf_counter() - t0)
-    return _stats_us(times)
+            previous = k
+            if rep == 0:
+                warm_iters.append(int(state[1]))
+    cold_work, cold_state = active_set_workspace(d)
+    for q, lo, hi, *_ in qps:
+        cold_state[0] = 0
+        solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, lo, hi, max_iter, x,
+                              cold_work, cold_state)
+        cold_iters.append(int(cold_state[1]))
+    return {**_stats_us(times), "iterations_warm_started": _iteration_stats(warm_iters),
+            "iterations_cold": _iteration_stats(cold_iters)}
 
 
 def bench_mpc_export() -> dict:
@@ -249,7 +296,9 @@ def bench_mpc_export() -> dict:
     p = _full_p(ctl)
     out = {"controller": "mpc (catalogue: margin-tuned, horizon 20)",
            "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count(),
-           "qp_size": ctl.describe()["qp_size"], "targets": TARGETS, "scenarios": {}}
+           "qp_size": ctl.describe()["qp_size"], "targets": TARGETS,
+           "c_compile": "cc -std=c99 -O2 -Wall -Wextra -Werror -pedantic (and -O3 -march=native)",
+           "scenarios": {}}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         exe = _build_harness(ctl, work, "bench_mpc", "double")
@@ -260,9 +309,10 @@ def bench_mpc_export() -> dict:
             _replay_python(ctl, res)                                    # warm-up
             t_py, u_py, log, qps = _replay_python(ctl, res)
             solved = np.array([s == "solved" for s in log])
-            t_c, u_c, status_c = _run_harness(exe, work, res, REPEATS_C)
-            t_o3, _, _ = _run_harness(exe_o3, work, res, REPEATS_C)
-            _, u_f, _ = _run_harness(exe_f, work, res, 1)
+            t_c, u_c, status_c, iters_c = _run_harness(exe, work, res, REPEATS_C)
+            t_o3, _, _, _ = _run_harness(exe_o3, work, res, REPEATS_C)
+            _, u_f, _, _ = _run_harness(exe_f, work, res, 1)
+            iters_py = np.array([qp[6] for qp in qps])
             daqp = _daqp_peer(p, ctl._a_qp, qps)
             ours_qp = _ours_on_qps(ctl, qps)
             c_con = _stats_us(t_c[:, solved].ravel())
@@ -270,6 +320,10 @@ def bench_mpc_export() -> dict:
             out["scenarios"][key] = {
                 "steps": int(res.time_s.size), "qp_steps": int(solved.sum()),
                 "status_agreement": bool(np.all((status_c == 1) == solved)),
+                "iterations_agreement_c_vs_python": bool(np.array_equal(iters_c[solved],
+                                                                        iters_py)),
+                "online_iterations_warm_started": _iteration_stats(iters_py) if qps else None,
+                "c_iterations_on_qp_steps": _iteration_stats(iters_c[solved]) if qps else None,
                 "max_abs_du_c_vs_python_V": float(np.max(np.abs(u_c - u_py))),
                 "max_abs_du_float_vs_double_V": float(np.max(np.abs(u_f - u_c))),
                 "online_python_step_on_qp_steps": online,
@@ -286,8 +340,20 @@ def bench_mpc_export() -> dict:
                 "ratios": {
                     "c_median_vs_daqp_solve_time":
                         c_con["median_us"] / daqp["solve_time"]["median_us"],
+                    "c_median_vs_daqp_warm_solve_time":
+                        c_con["median_us"] / daqp["solve_time_warm_started"]["median_us"],
+                    "c_vs_daqp_solve_time_least_of_repeats":
+                        float(np.median(t_c[:, solved].min(axis=0)) * 1e6)
+                        / daqp["solve_time_least_of_repeats_median_us"],
+                    "c_vs_daqp_warm_solve_time_least_of_repeats":
+                        float(np.median(t_c[:, solved].min(axis=0)) * 1e6)
+                        / daqp["solve_time_warm_started_least_of_repeats_median_us"],
                     "online_median_vs_daqp_wall": online["median_us"] / daqp["wall"]["median_us"],
-                    "our_solver_vs_daqp_wall": ours_qp["median_us"] / daqp["wall"]["median_us"]},
+                    "online_median_vs_daqp_warm_wall":
+                        online["median_us"] / daqp["wall_warm_started"]["median_us"],
+                    "our_solver_vs_daqp_wall": ours_qp["median_us"] / daqp["wall"]["median_us"],
+                    "our_solver_vs_daqp_warm_wall":
+                        ours_qp["median_us"] / daqp["wall_warm_started"]["median_us"]},
                 "active_set_size_max": max(len(q[4]) for q in qps) if qps else 0}
     return out
 

@@ -90,8 +90,11 @@ _LAW = 3           # a sample whose command the controller computes in Python
 # fp: cd, Ts, input limit, rate limit, stroke limits (2), speed, acceleration, dz width,
 #     dz threshold, STROKE_UNIT_M, command limit.
 # mats: kfull', a_u', f2, phi_y', p_inv, normals, hn, gram, model A (' : transposed, so that
-#       the products run column by column, each row summed in its own order).
-# vecs: c, b, bd, gain, m_r, m_d, k_lq, scale, l, u, q, x_out, plan, z0, du, ax, free, x.
+#       the products run column by column, each row summed in its own order), the solver's
+#       workspace (the controller's own: it carries the last solve's factor).
+# vecs: c, b, bd, gain, m_r, m_d, k_lq, scale, l, u, q, x_out, plan, z0, du, ax, free, x, and
+#       the solver's working set (int64: the warm start of the next solve, see
+#       tlw.design.mpc_qp.active_set_workspace).
 # cs: x (n), d, x_i, u_prev, y_op, profile set, profile pos, profile speed, has plan,
 #     plan age, then the last sample's x (n), s (n + 1), r, v, goal.
 _MPC_STATUS = ("unconstrained", "solved", "primal infeasible", "maximum iterations reached")
@@ -105,9 +108,9 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
         ip[5], ip[6], ip[7], ip[8], ip[9], ip[10], ip[11], ip[12])
     cd, ts, ilim, rlim, s_lo, s_hi, vmax, amax, unit = (fp[0], fp[1], fp[2], fp[3], fp[4],
                                                         fp[5], fp[6], fp[7], fp[10])
-    kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am = mats
+    kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am, qp_work = mats
     (c, b, bd, gain, m_r, m_d, k_lq, scale, lb, ub, q, x_out, plan, z0, du, ax, free,
-     xn) = vecs
+     xn, qp_state) = vecs
     c_d, c_xi, c_up, c_op = n, n + 1, n + 2, n + 3
     c_pf = n + 4
     c_hp = n + 7
@@ -196,6 +199,7 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
                 break
         if feasible:
             status = 0
+            qp_state[0] = 0              # no active row: the next solve starts cold
             for i in range(nh):
                 plan[i] = du[i] + us
     if status < 0:
@@ -204,12 +208,14 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
             for i in range(nz):
                 acc += f2[j, i] * z0[i]
             q[j] = acc
-        code = solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lb, ub, max_iter, x_out)
+        code = solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lb, ub, max_iter, x_out,
+                                     qp_work, qp_state)
         if code == 0:
             status = 1
             for i in range(nh):
                 plan[i] = x_out[i] + us
         else:
+            qp_state[0] = 0
             status = 1 + code
     fallback = 0
     if status <= 1:
@@ -266,12 +272,13 @@ def mpc_arrays(ctl: MPC):
     c2 = np.ascontiguousarray
     mats = tuple(c2(m, dtype=float) for m in (ctl._kfull.T, ctl._a_u.T, ctl._f2, qp.phi_y.T,
                                               dense.p_inv, dense.normals, dense.hn, dense.gram,
-                                              mdl.a))
+                                              mdl.a, ctl._qp_work))
     plan = np.zeros(nh) if ctl._plan is None else np.array(ctl._plan, float)
     vecs = tuple(c2(v, dtype=float).copy() for v in (
         mdl.c[0], mdl.b, mdl.bd, ctl._gain, ctl._m_r, ctl._m_d, qp.k_lq, dense.scale, ctl._l,
         ctl._u, ctl._q_qp, ctl._x_out, plan, np.zeros(nz), np.zeros(nh),
-        np.zeros(ctl._a_u.shape[0]), np.zeros(qp.phi_y.shape[0]), np.zeros(n)))
+        np.zeros(ctl._a_u.shape[0]), np.zeros(qp.phi_y.shape[0]), np.zeros(n))) + (
+        ctl._qp_state.copy(),)
     prof = ctl._profile_m
     cs = np.concatenate([ctl._x, [ctl._d, ctl._xi, ctl._u_prev, ctl._y_op,
                                   0.0 if prof is None else 1.0, prof or 0.0, ctl._profile_m_per_s,
@@ -289,6 +296,7 @@ def _mpc_write_back(ctl: MPC, cs: np.ndarray, vecs, codes: np.ndarray) -> None:
     ctl._plan = vecs[12].copy() if cs[n + 7] else None
     ctl._plan_age = int(cs[n + 8])
     ctl._l[:], ctl._u[:], ctl._q_qp[:], ctl._x_out[:] = vecs[8], vecs[9], vecs[10], vecs[11]
+    ctl._qp_state[:] = vecs[18]
     log = ctl.status_log_
     for code in codes:
         status, fallback = _MPC_STATUS[code % 10], _MPC_FALLBACK[code // 10]
@@ -387,8 +395,8 @@ def _run(kind, fp, ip, cs, wk, mats, vecs, codes, cmd_limit, k, resume, n, r, n_
 
 # --------------------------------------------------------------------------- interface
 # Placeholders of the MPC's arrays for the other laws (one compiled signature for all).
-_NO_MATS = tuple(np.zeros((1, 1)) for _ in range(9))
-_NO_VECS = tuple(np.zeros(1) for _ in range(18))
+_NO_MATS = tuple(np.zeros((1, 1)) for _ in range(10))
+_NO_VECS = tuple(np.zeros(1) for _ in range(18)) + (np.zeros(1, np.int64),)
 
 
 def _kind(controller) -> int | None:

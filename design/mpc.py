@@ -37,7 +37,12 @@ solution (the QP is strictly convex), and no solver is called (status ``"unconst
 - ``"active-set"`` (default, the online path): Goldfarb & Idnani's dual active-set method
   (Math. Programming 27, 1983), compiled with numba, on the dense QP with its inverse
   Hessian and constraint Gram matrix precomputed: exact (to rounding, no tolerances), a few
-  microseconds per change of the active set. Chosen because OSQP needs hundreds to
+  microseconds per change of the active set. Each solve starts from the last sample's
+  working set as it is: at the voltage limit 7.9 iterations a solve on average (median 4;
+  cold 16.4, median 21), on the stroke limit 2.65 (cold 2.8); the set shifted by one sample
+  along the horizon takes 8.0-8.1 and 2.7 (the look-ahead's rows do not shift; a saturated
+  input's rows are the last sample's). The observer, the QP's data and the solver run as
+  compiled calls. Chosen because OSQP needs hundreds to
   thousands of ADMM iterations when the input and rate limits are active together
   (0.1-2 ms a solve here), far over the 0.2 ms median / 1 ms p99 budget at 1 kHz.
 - ``"osqp-direct"``: the same QP handed to OSQP once (Stellato et al., Math. Prog. Comp. 12,
@@ -68,12 +73,13 @@ import control
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from numba import njit
 
 from tlw.design.base import Controller, DeadZoneCompensation, DesignError
 from tlw.design.mpc_limits import MoveLimits, plant_move_limits, valve_rate_limit_V_per_sample
-from tlw.design.mpc_qp import (STROKE_UNIT_M, balance, condense, constraint_matrix,
-                               cvxpy_problem, dense_qp, kalman_gain, prediction_model,
-                               solve_dual_active_set, target_map)
+from tlw.design.mpc_qp import (STROKE_UNIT_M, active_set_workspace, balance, condense,
+                               constraint_matrix, cvxpy_problem, dense_qp, kalman_gain,
+                               prediction_model, qp_data, solve_dual_active_set, target_map)
 from tlw.design.plant_model import DesignModel
 from tlw.plant.validate import positive
 from tlw.plant.frozen_mapping import FrozenMapping
@@ -145,6 +151,53 @@ class KalmanSettings:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise DesignError(f"{name}: expected a positive number, got {v}")
+
+
+@njit(cache=True)
+def _observe_and_prepare(sc, x, obs, s, z0, shortcut, limits, first_stroke_row, phi_y_t, kfull_t,
+                         a_u_t, f2, lower, upper, q, du, ax, free):
+    """The active-set path's sample up to the solver, as the compiled closed loop computes it
+    (the same loops in the same order): the observer correction of ``x`` (in place) and of
+    the disturbance ``sc[4]``, the target ``s = [x_s; u_s]``, ``z~0`` and then
+    :func:`tlw.design.mpc_qp.qp_data` (its return value: the unconstrained minimiser ``du``
+    meets every row). ``sc = (ydev, r, lo, hi, d, xi, u_prev)``; ``obs`` rows ``C``, the
+    Kalman gain, ``m_r``, ``m_d``; ``limits[3:6]`` = cd, the disturbance state (1/0), the
+    integral (1/0)."""
+    n = x.shape[0]
+    ydev, r, lo, hi, d, xi, u_prev = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6]
+    acc = 0.0
+    for i in range(n):
+        acc += obs[0, i] * x[i]
+    innov = ydev - (acc + limits[3] * d)
+    for i in range(n):
+        x[i] = x[i] + obs[1, i] * innov
+    if limits[4] != 0.0:
+        d += obs[1, n] * innov
+    for i in range(n + 1):
+        s[i] = obs[2, i] * r + obs[3, i] * d
+    us = s[n]
+    for i in range(n):
+        z0[i] = x[i] - s[i]
+    z0[n] = u_prev - us
+    if limits[5] != 0.0:
+        z0[n + 1] = xi
+    sc[4] = d
+    return qp_data(z0, us, r, lo, hi, u_prev, shortcut, limits, first_stroke_row, phi_y_t,
+                   kfull_t, a_u_t, f2, lower, upper, q, du, ax, free)
+
+
+@njit(cache=True)
+def _predict(x, a, b, bd, u, d, xn):
+    """The observer's prediction ``x = A x + b u + bd d`` in place (``xn`` scratch), in the
+    compiled closed loop's order."""
+    n = x.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[i, j] * x[j]
+        xn[i] = acc + b[i] * u + bd[i] * d
+    for i in range(n):
+        x[i] = xn[i]
 
 
 def _positive(name: str, value: float, *, zero_ok: bool = True) -> float:
@@ -407,6 +460,34 @@ class MPC(Controller):
         if self._stroke:
             self._l[-1], self._u[-1] = 0.0, np.inf
         self._dense = dense_qp(p, self._a_qp) if self.solver == "active-set" else None
+        # the dual active set's workspace and working set: each solve starts from the last
+        # one's working set (a warm start; empty after a reset, the shortcut or a failure)
+        self._qp_work, self._qp_state = (active_set_workspace(self._dense)
+                                         if self._dense is not None else (None, None))
+        # qp_data's constant arguments and scratch (the online path: one compiled call for
+        # the bounds, the unconstrained check and the linear cost; limits: the input limit,
+        # the rate limit or 0, the stroke rows 1/0, then the observer's flags)
+        c2 = np.ascontiguousarray
+        self._qp_maps = (c2(self.qp_.phi_y.T), c2(self._kfull.T), c2(self._a_u.T), c2(self._f2))
+        self._du, self._ax = np.empty(n_h), np.empty(m)
+        self._free = np.empty(self.qp_.phi_y.shape[0])
+        n = self.model_.a.shape[0]
+        self._c0, self._gain_x = self.model_.c[0], self._gain[:n]
+        self._gain_d = self._gain[n] if self.offset_free == "disturbance" else 0.0
+        self._max_iter = int(self.solver_settings.get("max_iter", 0))
+        # the compiled observer's constants (rows: C, the Kalman gain, m_r, m_d) and flags
+        # (cd, disturbance state, integral), its per-sample scalars (ydev, r, lo, hi, d, xi,
+        # u_prev) and outputs (s = [x_s; u_s], z~0, the predicted x)
+        self._obs = np.zeros((4, n + 1))
+        self._obs[0, :n], self._obs[1, :self._gain.size] = self.model_.c[0], self._gain
+        self._obs[2], self._obs[3] = self._m_r, self._m_d
+        self._qp_limits = np.array([self.input_limit_V, self.rate_limit_V if self._rate else 0.0,
+                                    float(self._stroke), float(self.model_.cd),
+                                    float(self.offset_free == "disturbance"),
+                                    float(self.model_.integral)])
+        self._sc = np.zeros(7)
+        self._s, self._xn = np.zeros(n + 1), np.zeros(n)
+        self._z0 = np.zeros(self.model_.az.shape[0])
         self._x_out = np.empty(nv)
         self._cvx = None
         if self.solver == "cvxpy":
@@ -485,6 +566,8 @@ class MPC(Controller):
         self.estimate_: dict[str, Any] = {}
         if self.solver == "osqp-direct":
             self._setup_osqp()
+        if self._qp_state is not None:
+            self._qp_state[0] = 0
 
     def _step(self, reference_m: float, measurement: np.ndarray) -> float:
         y = float(measurement[0])
@@ -493,31 +576,23 @@ class MPC(Controller):
         if self._y_op is None:
             self._y_op = y
         ydev = y - self._y_op
-        mdl, n = self.model_, self.model_.a.shape[0]
-        # 1. observer correction
-        innov = ydev - (mdl.c[0] @ self._x + mdl.cd * self._d)
-        self._x = self._x + self._gain[:n] * innov
-        if self.offset_free == "disturbance":
-            self._d += self._gain[n] * innov
         # 2. target: the reference clipped to the stroke limits, through the move profile
+        # (before the observer correction of 1., which it does not depend on)
         lo = self.stroke_limits_m[0] - self._y_op
         hi = self.stroke_limits_m[1] - self._y_op
         goal = min(max(reference_m - self._y_op, lo), hi)
         r, v = (goal, 0.0) if self.move_limits is None else self._advance_profile(goal, ydev)
-        s = self._m_r * r + self._m_d * self._d
-        us = s[n]
-        z0 = np.empty(mdl.az.shape[0])
-        z0[:n] = self._x - s[:n]
-        z0[n] = self._u_prev - us
-        if mdl.integral:
-            z0[n + 1] = self._xi
-        # 3. QP
         if self.solver == "active-set":
-            status, plan = self._solve_dense(z0, us, r, lo, hi)
-        elif self.solver == "osqp-direct":
-            status, plan = self._solve_direct(z0, us, r, lo, hi)
+            # 1. and 3. compiled: observer correction, target, the QP's data, then the solver
+            status, plan = self._solve_dense(ydev, r, lo, hi)
+            s, us, z0 = self._s, float(self._s[-1]), self._z0
         else:
-            status, plan = self._solve_cvxpy(r, lo, hi)
+            s, us, z0 = self._observe(ydev, r)
+            # 3. QP
+            if self.solver == "osqp-direct":
+                status, plan = self._solve_direct(z0, us, r, lo, hi)
+            else:
+                status, plan = self._solve_cvxpy(r, lo, hi)
         if plan is None:
             u = self._fallback(z0, us, status)
         else:
@@ -525,16 +600,37 @@ class MPC(Controller):
             u = float(plan[0])
             self.status_log_.append(status)
         # 4. observer prediction, integral
-        x_now = self._x
-        self._x = mdl.a @ self._x + mdl.b * u + mdl.bd * self._d
+        mdl, n = self.model_, self._gain_x.shape[0]
+        state_now = self._t * self._x
+        if self.solver == "active-set":
+            _predict(self._x, mdl.a, mdl.b, mdl.bd, u, self._d, self._xn)   # in place
+        else:
+            self._x = mdl.a @ self._x + mdl.b * u + mdl.bd * self._d
         if mdl.integral and abs(u) < self.input_limit_V * (1.0 - 1e-6):
             self._xi -= self.sample_time_s * (ydev - r)         # conditional integration
         self._u_prev = u
-        self.estimate_ = {"input_V": u, "state": self._t * x_now, "disturbance": self._d,
+        self.estimate_ = {"input_V": u, "state": state_now, "disturbance": self._d,
                           "target_state": self._t * s[:n], "target_input_V": us,
                           "reference_m": r + self._y_op, "reference_m_per_s": v,
                           "goal_m": goal + self._y_op, "integral_m_s": self._xi}
         return self._dzc(u)
+
+    def _observe(self, ydev: float, r: float):
+        """1. The observer correction, then the target and the QP's initial state ``z~0``:
+        ``(s = [x_s; u_s], u_s, z0)``."""
+        mdl, n = self.model_, self._gain_x.shape[0]
+        innov = ydev - (self._c0 @ self._x + mdl.cd * self._d)
+        self._x = self._x + self._gain_x * innov
+        if self.offset_free == "disturbance":
+            self._d += self._gain_d * innov
+        s = self._m_r * r + self._m_d * self._d
+        us = s[n]
+        z0 = np.empty(mdl.az.shape[0])
+        z0[:n] = self._x - s[:n]
+        z0[n] = self._u_prev - us
+        if mdl.integral:
+            z0[n + 1] = self._xi
+        return s, us, z0
 
     def _advance_profile(self, goal: float, ydev: float) -> tuple[float, float]:
         """One sample of the reference profile towards ``goal`` (deviations [m]): the speed
@@ -590,16 +686,26 @@ class MPC(Controller):
         self._q_qp[:self.horizon] = self._f2 @ z0
         return l, u, None
 
-    def _solve_dense(self, z0, us, r, lo, hi):
-        l, u, plan = self._prepare(z0, us, r, lo, hi)
-        if plan is not None:
-            return "unconstrained", plan
-        q = self._q_qp
+    def _solve_dense(self, ydev, r, lo, hi):
+        """The active-set path's observer correction, target and QP (its status and plan):
+        :func:`_observe_and_prepare` and the warm-started dual active set, both compiled."""
+        l, u, q, state, sc = self._l, self._u, self._q_qp, self._qp_state, self._sc
+        sc[0], sc[1], sc[2], sc[3] = ydev, r, lo, hi
+        sc[4], sc[5], sc[6] = self._d, self._xi, self._u_prev
+        free = _observe_and_prepare(sc, self._x, self._obs, self._s, self._z0,
+                                    self.unconstrained_shortcut, self._qp_limits, self._n_out0,
+                                    *self._qp_maps, l, u, q, self._du, self._ax, self._free)
+        self._d = float(sc[4])
+        us = float(self._s[-1])
+        if free:
+            state[0] = 0                 # the unconstrained minimiser: no active row
+            return "unconstrained", self._du + us
         d = self._dense
         # The compiled active set reports its own failures by code; an exception is a bug.
         code = solve_dual_active_set(d.p_inv, d.normals, d.hn, d.gram, d.scale, q, l, u,
-                                     int(self.solver_settings["max_iter"]), self._x_out)
+                                     self._max_iter, self._x_out, self._qp_work, state)
         if code != 0:
+            state[0] = 0                 # the next solve starts cold
             return _ACTIVE_SET_STATUS[code], None
         return "solved", self._x_out[:self.horizon] + us
 

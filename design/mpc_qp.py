@@ -1,7 +1,8 @@
 """The linear algebra of the MPC: prediction model, cost, target, observer and the condensed QP.
 
-Everything here is computed once, when the controller is built; :mod:`tlw.design.mpc` only
-evaluates the affine maps each sample. Notation (deviations from the operating point):
+Everything here but the solver and :func:`qp_data` is computed once, when the controller is
+built; :mod:`tlw.design.mpc` only evaluates the affine maps each sample. Notation (deviations
+from the operating point):
 
 - plant ``x+ = A x + B u + Bd d``, stroke ``y = C x + Cd d``, with ``d`` a constant
   disturbance: an input disturbance (``Bd = B, Cd = 0``) or an output one (``Bd = 0, Cd = 1``)
@@ -17,8 +18,10 @@ evaluates the affine maps each sample. Notation (deviations from the operating p
 - the condensed QP over the deviations ``U~ = U - u_s`` [V]: ``min U~' H U~ + g(z~0)' U~``, with
   ``g = 2 F z~0`` and the stroke predictions ``y~ = Phi_y z~0 + Gamma_y U~`` for ``k = 1 .. N``
   and a look-ahead past the horizon (:func:`condense`);
-- a dense QP solver for it (:func:`solve_dual_active_set`) and the same problem stated
-  for cvxpy (:func:`cvxpy_problem`).
+- a dense QP solver for it (:func:`solve_dual_active_set`, warm-started from the last
+  sample's working set) and the same problem stated for cvxpy (:func:`cvxpy_problem`);
+- the one per-sample evaluation kept here, :func:`qp_data`: the QP's bounds, the
+  unconstrained check and the linear cost in one compiled call (the online path's).
 
 The model's states are rescaled by a diagonal similarity transform (:func:`balance`): the
 linearised plant mixes metres and pascals (entries from 1e-8 to 1e5), which the Riccati
@@ -35,7 +38,8 @@ from numba import njit
 
 __all__ = ["balance", "PredictionModel", "CondensedQP", "prediction_model", "condense",
            "constraint_matrix", "STROKE_UNIT_M", "target_map", "kalman_gain", "dare_terminal",
-           "cvxpy_problem", "DenseQP", "dense_qp", "solve_dual_active_set"]
+           "cvxpy_problem", "DenseQP", "dense_qp", "active_set_workspace",
+           "solve_dual_active_set", "qp_data"]
 
 
 def balance(a: np.ndarray, b: np.ndarray, c: np.ndarray, n_samples: int = 1000
@@ -373,6 +377,34 @@ def dense_qp(p: np.ndarray, a: np.ndarray) -> DenseQP:
                    scale)
 
 
+#: Tolerances of the dual active-set method: the violation a row may keep at the solution
+#: [sqrt of the cost] (the normals have unit P^-1 norm), the smallest entry of the step
+#: direction that limits the dual step, the least curvature (squared distance, in the
+#: P^-1 metric, of a row from the span of the active ones) with which a row joins the set.
+TOL_VIOLATION, TOL_DIRECTION, TOL_CURVATURE = 1e-10, 1e-14, 1e-10
+#: Primal steps after which the solution is computed afresh from its working set: the steps'
+#: rounding accumulates in x (1e-7 after three steps, 2e-5 after six, relative, measured on
+#: the stroke rows; afresh: within 2e-13 of DAQP's).
+REFINE_AFTER_STEPS = 2
+
+
+def active_set_workspace(dense: DenseQP) -> tuple[np.ndarray, np.ndarray]:
+    """The arrays :func:`solve_dual_active_set` works in, allocated once for ``dense``:
+    ``work`` (float, ``(nv + 8, max(nv + 1, 2 m))``: the Cholesky factor in its first
+    ``nv + 1`` rows, then the scaled bounds, the multipliers, two vectors of the step, the
+    rows' slacks, their change along the step and the unconstrained minimiser) and
+    ``state`` (int64, ``nv + 4 + 4 m``): ``state[0]`` the size of the working set -- on entry
+    that of the warm start (0: a cold start), on return that of the solution (0 after a
+    failure) -- ``state[1]`` the iterations of the last solve, ``state[2]`` 1 if ``work``
+    holds the Cholesky factor of the working set's Gram block as the last solve left it (set
+    it to 0 when changing the set by hand), ``state[3:3 + state[0]]`` the working set itself
+    (the one-sided rows ``j`` of ``n_j' v >= b_j``), then scratch."""
+    m2, nv = dense.gram.shape[0], dense.p_inv.shape[0]
+    work = np.zeros((nv + 8, max(nv + 1, m2)))
+    state = np.zeros(nv + 4 + 2 * m2, np.int64)
+    return work, state
+
+
 @njit(cache=True)
 def _chol_append(chol, gram, active, n_act, p):
     """Extend the Cholesky factor of ``gram[A, A]`` by the row and column of ``p``; returns the
@@ -391,6 +423,29 @@ def _chol_append(chol, gram, active, n_act, p):
 
 
 @njit(cache=True)
+def _chol_remove(chol, n_act, d):
+    """The Cholesky factor of ``gram[A, A]`` without the ``d``-th of its ``n_act`` rows and
+    columns, in place and in O(n_act^2): the factor's rows below ``d`` lose their entry in
+    column ``d``, which the trailing block takes up as a rank-one update (the rotations of
+    Gill, Golub, Murray & Saunders, Math. Comp. 28, 1974), then move up and left by one."""
+    for k in range(d + 1, n_act):
+        lkk = chol[k, k]
+        vk = chol[k, d]
+        rkk = np.sqrt(lkk * lkk + vk * vk)
+        c = rkk / lkk
+        s = vk / lkk
+        chol[k, k] = rkk
+        for i in range(k + 1, n_act):
+            chol[i, k] = (chol[i, k] + s * chol[i, d]) / c
+            chol[i, d] = c * chol[i, d] - s * chol[i, k]
+    for i in range(d, n_act - 1):
+        for j in range(d):
+            chol[i, j] = chol[i + 1, j]
+        for j in range(d, i + 1):
+            chol[i, j] = chol[i + 1, j + 1]
+
+
+@njit(cache=True)
 def _chol_solve(chol, n_act, rhs, out):
     """``out = M^-1 rhs`` with ``M = L L'`` (forward then back substitution)."""
     for i in range(n_act):
@@ -406,61 +461,216 @@ def _chol_solve(chol, n_act, rhs, out):
 
 
 @njit(cache=True)
-def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x_out):
-    """Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983), for the
-    constraints ``n_j' v >= b_j`` with ``n = [A; -A]`` (scaled) and ``b = [l; -u]`` (scaled).
+def _drop(chol, active, is_active, mult, n_act, d):
+    """Remove the ``d``-th of the ``n_act`` active constraints (factor, set, multipliers)."""
+    _chol_remove(chol, n_act, d)
+    is_active[active[d]] = 0
+    for i in range(d, n_act - 1):
+        active[i] = active[i + 1]
+        mult[i] = mult[i + 1]
+    mult[n_act - 1] = mult[n_act]
 
-    Starts at the unconstrained minimiser ``-P^-1 q``, adds the most violated constraint and
-    drops those whose multiplier would turn negative, so that every iterate is dual feasible;
-    it ends at the exact minimiser (to rounding), one iteration per change of the active set.
-    The steps use the precomputed ``P^-1 N'`` and Gram matrix ``N P^-1 N'`` with a Cholesky
-    factor of its active block, extended in place when a constraint is added (refactored
-    when one is dropped). Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the
-    solution in ``x_out``.
-    """
+
+@njit(cache=True)
+def _slacks(normals, b, x, rows, n_rows, slack):
+    """``slack[i] = n_j' x - b_j`` for the rows ``j = rows[i]``, four rows at a time: each
+    summed in its own order, but four independent sums keep the pipeline busy."""
+    nv = x.shape[0]
+    for i in range(0, n_rows - 3, 4):
+        j0, j1, j2, j3 = rows[i], rows[i + 1], rows[i + 2], rows[i + 3]
+        s0, s1, s2, s3 = -b[j0], -b[j1], -b[j2], -b[j3]
+        for k in range(nv):
+            xk = x[k]
+            s0 += normals[j0, k] * xk
+            s1 += normals[j1, k] * xk
+            s2 += normals[j2, k] * xk
+            s3 += normals[j3, k] * xk
+        slack[i], slack[i + 1], slack[i + 2], slack[i + 3] = s0, s1, s2, s3
+    for i in range(n_rows - n_rows % 4, n_rows):
+        j = rows[i]
+        acc = -b[j]
+        for k in range(nv):
+            acc += normals[j, k] * x[k]
+        slack[i] = acc
+
+
+@njit(cache=True)
+def _step_slacks(gram, active, n_act, p, r, t, rows, n_rows, slack, direction):
+    """The slacks after the primal step ``t z``, ``z = P^-1 (n_p - N_A' r)``, in
+    O(rows n_act): ``N z = G[:, p] - G[:, A] r`` from the Gram matrix ``G``."""
+    for i in range(n_rows):
+        direction[i] = gram[p, rows[i]]
+    for a in range(n_act):
+        ra = r[a]
+        ja = active[a]
+        for i in range(n_rows):
+            direction[i] -= gram[ja, rows[i]] * ra
+    for i in range(n_rows):
+        slack[i] += t * direction[i]
+
+
+@njit(cache=True)
+def _most_violated(slack, rows, n_rows, is_active):
+    """The inactive row of ``rows[:n_rows]`` with the most negative slack below
+    ``-TOL_VIOLATION`` (-1: none), and that slack."""
+    p = -1
+    worst = -TOL_VIOLATION
+    for i in range(n_rows):
+        if slack[i] < worst and is_active[rows[i]] == 0:
+            worst = slack[i]
+            p = rows[i]
+    return p, worst
+
+
+@njit(cache=True)
+def _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x, work, state,
+                     n_warm):
+    """One attempt of :func:`solve_dual_active_set` from the first ``n_warm`` rows of the
+    working set in ``state`` (0: cold); returns the code, the iterations in ``state[1]``."""
     m2 = gram.shape[0]
     m = m2 // 2
     nv = p_inv.shape[0]
-    b = np.empty(m2)
-    rows = np.empty(m2, np.int64)          # the one-sided constraints with a finite bound
+    chol = work[:nv + 1, :nv + 1]
+    b = work[nv + 1]
+    mult = work[nv + 2]
+    rhs = work[nv + 3]
+    r = work[nv + 4]
+    slack = work[nv + 5]                 # n_j' x - b_j of the rows with a finite bound
+    direction = work[nv + 6]
+    x0 = work[nv + 7]
+    active = state[3:nv + 4]
+    is_active = state[nv + 4:nv + 4 + m2]
+    rows = state[nv + 4 + m2:nv + 4 + 2 * m2]     # the one-sided rows with a finite bound
     n_rows = 0
     for j in range(m2):
         b[j] = (lower[j] if j < m else -upper[j - m]) * scale[j]
+        is_active[j] = 0
         if b[j] > -np.inf:
             rows[n_rows] = j
             n_rows += 1
-    x = -(p_inv @ q)
-    active = np.empty(nv + 1, np.int64)
-    mult = np.empty(nv + 1)
-    chol = np.zeros((nv + 1, nv + 1))
-    rhs = np.empty(nv + 1)
-    r = np.empty(nv + 1)
-    is_active = np.zeros(m2, np.bool_)
+    for k in range(nv):                  # the unconstrained minimiser -P^-1 q
+        acc = 0.0
+        for i in range(nv):
+            acc += p_inv[k, i] * q[i]
+        x0[k] = -acc
     n_act = 0
-    tol = 1e-10          # [sqrt of the cost]: the normals have unit P^-1 norm
     it = 0
+    # Warm start: the guessed rows that are usable (a finite bound, independent of those
+    # before them), the minimiser with them as equalities, less the row of the most negative
+    # multiplier until none is negative: a dual-feasible start, as the cold one. The last
+    # solve's factor serves when the set is its working set, unchanged and all usable.
+    reuse = n_warm > 0 and state[2] == 1 and n_warm <= nv
+    if reuse:
+        for i in range(n_warm):
+            j = active[i]
+            if j < 0 or j >= m2 or is_active[j] != 0 or not (b[j] > -np.inf):
+                reuse = False
+                break
+            is_active[j] = 1
+        if reuse:
+            n_act = n_warm
+        else:
+            for i in range(m2):
+                is_active[i] = 0
+    state[2] = 0
+    for i in range(0 if reuse else n_warm):
+        j = active[i]
+        if n_act == nv or j < 0 or j >= m2 or is_active[j] != 0 or not (b[j] > -np.inf):
+            continue
+        if _chol_append(chol, gram, active, n_act, j) <= TOL_CURVATURE:
+            continue
+        active[n_act] = j
+        is_active[j] = 1
+        n_act += 1
+    # Then the dual iterations. Their primal steps accumulate rounding in x (measured 1e-4 in
+    # the inputs after 20 steps on the nearly parallel stroke rows), so once they end after
+    # REFINE_AFTER_STEPS or more, x is computed afresh as the minimiser on the final working
+    # set (the same warm start, from the factor at hand) and the iterations resume if a row
+    # is violated then (once).
+    code = 0
+    refined = False
     while True:
-        p = -1
-        worst = -tol
-        for i in range(n_rows):
-            j = rows[i]
-            if is_active[j]:
-                continue
-            sj = -b[j]
+        if n_act > 0:
+            n_act, drops = _equality_start(chol, hn, b, q, x0, x, active, is_active, mult, rhs,
+                                           n_act)
+            it += drops
+        else:
             for k in range(nv):
-                sj += normals[j, k] * x[k]
-            if sj < worst:
-                worst = sj
-                p = j
+                x[k] = x0[k]
+        _slacks(normals, b, x, rows, n_rows, slack)    # then updated along each step
+        code = _dual_iterations(hn, gram, normals, b, x, chol, active, is_active, mult, rhs, r,
+                                slack, direction, rows, n_rows, n_act, max_iter - it, state)
+        n_act, steps = state[0], state[1]
+        it += state[2]
+        if code != 0 or refined or steps < REFINE_AFTER_STEPS:
+            break
+        refined = True
+    state[0] = n_act
+    state[1] = it
+    state[2] = 1 if code == 0 else 0
+    return code
+
+
+@njit(cache=True)
+def _equality_start(chol, hn, b, q, x0, x, active, is_active, mult, rhs, n_act):
+    """The minimiser with the ``n_act`` active rows as equalities, ``x = x0 + P^-1 N_A' l``
+    with ``M l = b_A - N_A x0`` (``x0 = -P^-1 q``), less the row of the most negative
+    multiplier until none is negative: a dual-feasible point. Returns the rows left and the
+    rows dropped."""
+    nv = x.shape[0]
+    drops = 0
+    while n_act > 0:
+        for i in range(n_act):              # b_j - n_j' x0 = b_j + (P^-1 n_j)' q
+            j = active[i]
+            acc = b[j]
+            for k in range(nv):
+                acc += hn[k, j] * q[k]
+            rhs[i] = acc
+        _chol_solve(chol, n_act, rhs, mult)
+        worst_i = -1
+        least = 0.0
+        for i in range(n_act):
+            if mult[i] < least:
+                least = mult[i]
+                worst_i = i
+        if worst_i < 0:
+            break
+        _drop(chol, active, is_active, mult, n_act, worst_i)
+        n_act -= 1
+        drops += 1
+    for k in range(nv):
+        acc = 0.0
+        for i in range(n_act):
+            acc += hn[k, active[i]] * mult[i]
+        x[k] = x0[k] + acc
+    return n_act, drops
+
+
+@njit(cache=True)
+def _dual_iterations(hn, gram, normals, b, x, chol, active, is_active, mult, rhs, r, slack,
+                     direction, rows, n_rows, n_act, budget, out):
+    """Goldfarb & Idnani's iterations from the dual-feasible ``x`` with ``n_act`` active rows
+    and their multipliers ``mult``: add the most violated row, dropping those whose
+    multiplier would turn negative, until none is violated. At most ``budget`` iterations.
+    Returns the code (0 solved, 1 infeasible, 2 the iteration limit); ``out[0:3]`` the rows
+    active, the primal steps taken and the iterations."""
+    nv = x.shape[0]
+    it = 0
+    steps = 0
+    code = 0
+    while True:
+        p, sp_ = _most_violated(slack, rows, n_rows, is_active)
         if p < 0:
             break
-        sp_ = worst
+        if n_act > nv:                   # more active rows than variables: dependent
+            code = 1
+            break
         mult[n_act] = 0.0
         while True:
             it += 1
-            if it > max_iter:
-                x_out[:] = x
-                return 2
+            if it > budget:
+                code = 2
+                break
             # dual direction r = M^-1 N_A' P^-1 n_p; z = P^-1 (n_p - N_A r), z' n_p = zn
             for i in range(n_act):
                 rhs[i] = gram[active[i], p]
@@ -471,40 +681,149 @@ def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_
             t1 = np.inf
             drop = -1
             for i in range(n_act):
-                if r[i] > 1e-14 and mult[i] / r[i] < t1:
+                if r[i] > TOL_DIRECTION and mult[i] / r[i] < t1:
                     t1 = mult[i] / r[i]
                     drop = i
-            t2 = -sp_ / zn if zn > 1e-10 else np.inf     # gram's diagonal is 1
+            t2 = -sp_ / zn if zn > TOL_CURVATURE else np.inf     # gram's diagonal is 1
             t = min(t1, t2)
             if t == np.inf:
-                x_out[:] = x
-                return 1
+                code = 1
+                break
             for i in range(n_act):
                 mult[i] -= t * r[i]
             mult[n_act] += t
             if t2 < np.inf:
+                steps += 1
                 for k in range(nv):
                     acc = hn[k, p]
                     for i in range(n_act):
                         acc -= hn[k, active[i]] * r[i]
                     x[k] += t * acc
+                if 2 * (n_act + 1) < nv:    # the Gram update is the cheaper
+                    _step_slacks(gram, active, n_act, p, r, t, rows, n_rows, slack, direction)
+                else:
+                    _slacks(normals, b, x, rows, n_rows, slack)
                 sp_ += t * zn
             if t == t2:                       # full step: p joins the active set
                 if _chol_append(chol, gram, active, n_act, p) <= 0:
-                    x_out[:] = x
-                    return 1
+                    code = 1
+                    break
                 active[n_act] = p
-                is_active[p] = True
+                is_active[p] = 1
                 n_act += 1
                 break
-            # partial step: the constraint `drop` leaves the active set; refactor
-            is_active[active[drop]] = False
-            for i in range(drop, n_act - 1):
-                active[i] = active[i + 1]
-                mult[i] = mult[i + 1]
-            mult[n_act - 1] = mult[n_act]
+            # partial step: the constraint `drop` leaves the active set
+            _drop(chol, active, is_active, mult, n_act, drop)
             n_act -= 1
-            for i in range(n_act):
-                _chol_append(chol, gram, active, i, active[i])
-    x_out[:] = x
-    return 0
+        if code != 0:
+            break
+    out[0], out[1], out[2] = n_act, steps, it
+    return code
+
+
+@njit(cache=True)
+def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x_out,
+                          work=None, state=None):
+    """Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983), for the
+    constraints ``n_j' v >= b_j`` with ``n = [A; -A]`` (scaled) and ``b = [l; -u]`` (scaled).
+
+    Starts at the unconstrained minimiser ``-P^-1 q`` (cold) or at the minimiser with a
+    guessed working set as equalities (warm: ``state[0] > 0``, see
+    :func:`active_set_workspace`; rows that are unusable -- an infinite bound, dependent on
+    the rows before them -- are skipped, those with a negative multiplier dropped, so the
+    start is dual feasible as the cold one), then adds the most violated constraint and drops
+    those whose multiplier would turn negative, so that every iterate is dual feasible; it
+    ends at the exact minimiser (to rounding), one iteration per change of the active set.
+    A warm start that fails (infeasible, iteration limit) is repeated cold, so that the code
+    is the cold start's. The steps use the precomputed ``P^-1 N'`` and Gram matrix
+    ``N P^-1 N'`` with a Cholesky factor of its active block, extended when a constraint is
+    added and downdated when one is dropped (O(n^2) each; a warm start from the last solve's
+    own working set reuses its factor); the rows' slacks are computed once and updated along
+    each step; after ``REFINE_AFTER_STEPS`` primal steps or more the solution is computed
+    afresh from its working set (the steps' rounding accumulates: up to 2e-5, relative, on the
+    stroke rows before) and the iterations go on if a row is violated then. ``work`` and
+    ``state`` from :func:`active_set_workspace` (None: allocated here, a cold start); on return
+    ``state`` holds the working set and the iterations (warm-start drops and a cold repeat
+    included). Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the solution in
+    ``x_out``.
+    """
+    if work is None or state is None:
+        m2, nv = gram.shape[0], p_inv.shape[0]
+        return _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter,
+                                x_out, np.zeros((nv + 8, max(nv + 1, m2))),
+                                np.zeros(nv + 4 + 2 * m2, np.int64), 0)
+    n_warm = state[0]
+    code = _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x_out,
+                            work, state, n_warm)
+    if code != 0 and n_warm > 0:
+        it = state[1]
+        code = _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter,
+                                x_out, work, state, 0)
+        state[1] += it
+    if code != 0:
+        state[0] = 0
+    return code
+
+
+@njit(cache=True)
+def qp_data(z0, us, r, lo, hi, u_prev, shortcut, limits, first_stroke_row, phi_y_t, kfull_t,
+            a_u_t, f2, lower, upper, q, du, ax, free):
+    """One sample's QP data in place, as the compiled closed loop computes them (the same
+    loops in the same order): the bounds ``lower, upper`` of the rows (input, rate, stroke)
+    for the deviations ``z0`` from the target input ``us`` [V], the target stroke ``r`` and
+    the stroke limits ``lo, hi`` [m], the previous input ``u_prev`` [V] and ``limits =
+    (input limit, rate limit or 0: none, 1 if the stroke rows exist else 0)``; then, if
+    ``shortcut``, the unconstrained minimiser ``du = Kfull z0`` and its rows ``ax``; returns
+    True when it meets every row (the QP's solution), else False after writing the linear
+    cost ``q[:N] = 2 F z0``. ``phi_y_t``, ``kfull_t``, ``a_u_t`` are transposed (N, nz, N
+    rows); ``free`` (stroke predictions) is scratch."""
+    nh = kfull_t.shape[1]
+    nz = z0.shape[0]
+    n_rows = a_u_t.shape[1]
+    n_y = phi_y_t.shape[1]
+    ilim, rlim, stroke = limits[0], limits[1], limits[2]
+    for i in range(nh):
+        lower[i] = -ilim - us
+        upper[i] = ilim - us
+    if rlim > 0.0:
+        up = u_prev - us
+        lower[nh] = up - rlim
+        upper[nh] = up + rlim
+    if stroke != 0.0:
+        for j in range(n_y):
+            free[j] = 0.0
+        for i in range(nz):
+            zi = z0[i]
+            for j in range(n_y):
+                free[j] += phi_y_t[i, j] * zi
+        for j in range(n_y):
+            free[j] = (r + free[j]) / STROKE_UNIT_M
+        for j in range(n_y):
+            lower[first_stroke_row + j] = lo / STROKE_UNIT_M - free[j]
+            upper[first_stroke_row + n_y + j] = hi / STROKE_UNIT_M - free[j]
+    if shortcut:
+        for j in range(nh):
+            du[j] = 0.0
+        for i in range(nz):
+            zi = z0[i]
+            for j in range(nh):
+                du[j] += kfull_t[i, j] * zi
+        for j in range(n_rows):
+            ax[j] = 0.0
+        for i in range(nh):
+            dui = du[i]
+            for j in range(n_rows):
+                ax[j] += a_u_t[i, j] * dui
+        feasible = True
+        for j in range(n_rows):
+            if not (ax[j] >= lower[j] and ax[j] <= upper[j]):
+                feasible = False
+                break
+        if feasible:
+            return True
+    for j in range(nh):
+        acc = 0.0
+        for i in range(nz):
+            acc += f2[j, i] * z0[i]
+        q[j] = acc
+    return False

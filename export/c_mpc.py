@@ -5,17 +5,25 @@ The translation is of the compiled online path, line by line: ``_mpc_step`` of
 :mod:`tlw.design.fastloop` (observer correction, move profile, offset-free target, the QP's
 bounds, the exact unconstrained shortcut, the fallbacks -- the next input of the last plan,
 then the LQ input clipped to the limits -- and the observer prediction) and
-:func:`tlw.design.mpc_qp.solve_dual_active_set` (Goldfarb & Idnani's dual active-set method
-with its Cholesky update and its iteration bound), the same expressions in the same order. The
-matrices are those ``mpc_arrays`` packs -- the unconstrained gain, the constraint rows, the
-linear cost's map, the stroke predictions, ``P^-1``, the scaled normals, ``P^-1 N'`` and the
-Gram matrix ``N P^-1 N'`` -- written as fixed-size ``static const`` arrays, ``P^-1``, the normals
-and ``P^-1 N'`` transposed: the solver's products then run over all rows at once (a dot
-product summed term by term is a chain of dependent additions; many rows side by side are
-not), each row still summed in its own order, so the results are bit-identical; the scan
-for the most violated row covers only the rows whose bound can be finite (fixed by the
-design), the per-step test ``b_j > -inf`` kept. Only the product ``-P^-1 q``, which numba
-hands to BLAS, may sum in another order (about 1e-16 relative).
+:func:`tlw.design.mpc_qp.solve_dual_active_set` (Goldfarb & Idnani's dual active-set method,
+warm-started from the last sample's working set and its Cholesky factor, the factor extended
+and downdated in O(n^2), the slacks updated along each step, the solution computed afresh
+from its working set after two primal steps or more, the iteration bound and the cold
+repeat of a failed warm start), the same expressions in the same order: on the recorded
+scenarios the commands, statuses, active sets and iteration counts are those of the Python
+path, the commands bit for bit. The matrices are those ``mpc_arrays`` packs -- the
+unconstrained gain, the constraint rows, the linear cost's map, the stroke predictions,
+``P^-1``, the scaled normals, ``P^-1 N'`` and the Gram matrix ``N P^-1 N'`` (its rows and
+columns whose bound can be finite: the only ones the solver reads) -- written as
+fixed-size ``static const`` arrays, ``P^-1``, the normals and ``P^-1 N'`` transposed: the
+solver's products then run over all rows at once (a dot product summed term by term is a
+chain of dependent additions; many rows side by side are not), each row still summed in its
+own order, so the results are bit-identical; the row-wise loops run over a count padded to a
+multiple of four (zero columns), which gcc vectorises at ``-O2`` (what the tests compile
+with: ``-std=c99 -O2``). The scan for the most violated row covers only the rows whose bound
+can be finite (fixed by the design), the per-step test ``b_j > -inf`` kept; the shortcut's
+rows ``A_u du`` skip what the design makes exact: a unit row is ``du_k``, the stroke rows'
+lower and upper sides share one product.
 
 The generated pair ``<name>.h`` / ``<name>.c`` needs only ``<math.h>``: no heap (the state and
 the solver's workspace are one struct, so one translation unit serves any number of axes),
@@ -23,9 +31,9 @@ every helper ``static``. ``<name>_step`` takes the reference and the measurement
 returns the command [V] after the dead-zone inverse and the command limit, as
 :meth:`tlw.design.base.Controller.step`; the last step's status, fallback, active-set
 iterations and active set (the dense solver's numbering: ``j < M`` row ``j`` at its lower bound,
-``j >= M`` row ``j - M`` at its upper one) have accessors. A non-finite reference or stroke,
-which the Python controller refuses with an error, leaves the state unchanged and returns 0 V
-(the valve centred) with status ``<NAME>_STATUS_BAD_INPUT``.
+``j >= M`` row ``j - M`` at its upper one; none after a failed solve) have accessors. A
+non-finite reference or stroke, which the Python controller refuses with an error, leaves the
+state unchanged and returns 0 V (the valve centred) with status ``<NAME>_STATUS_BAD_INPUT``.
 
 ``precision="float"`` writes every array and all arithmetic in ``float`` (the interface stays
 ``double``; the operating stroke, which the deviations are taken from, stays double); the
@@ -43,6 +51,7 @@ import numpy as np
 from tlw.design.base import DesignError
 from tlw.design.fastloop import mpc_arrays
 from tlw.design.mpc import MPC
+from tlw.design.mpc_qp import REFINE_AFTER_STEPS
 from tlw.export.provenance import PRECISIONS, Provenance, check_c_target
 from tlw.plant.atomic import atomic_write_group
 
@@ -89,7 +98,7 @@ def _spec(ctl: MPC) -> dict:
     fp, ip, _cs, mats, vecs = mpc_arrays(ctl)
     n, nz, nh, m, n_y = (int(v) for v in ip[:5])
     rate, stroke, k_out, integral, dist, shortcut, max_iter, profile = (int(v) for v in ip[5:13])
-    kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am = mats
+    kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am = mats[:9]
     c, b, bd, gain, m_r, m_d, k_lq, scale, l0, u0, q0 = vecs[:11]
     l0, u0 = l0.copy(), u0.copy()
     # the entries each step overwrites, as _build leaves them
@@ -112,6 +121,7 @@ def _spec(ctl: MPC) -> dict:
         lo_fin[k_out:k_out + n_y] = math.isfinite(fp[4])
         hi_fin[k_out + n_y:k_out + 2 * n_y] = math.isfinite(fp[5])
     finite_rows = np.flatnonzero(np.concatenate([lo_fin, hi_fin]))
+    ax_rows, ax_src = _row_sources(a_ut)
     y_op = ctl.operating_stroke_m
     return {"n": n, "nz": nz, "nh": nh, "nv": p_inv.shape[0], "m": m, "n_y": n_y,
             "rate": rate, "stroke": stroke, "k_out": k_out, "integral": integral, "dist": dist,
@@ -122,12 +132,58 @@ def _spec(ctl: MPC) -> dict:
             "y_op": None if y_op is None else float(y_op),
             # P^-1, the normals and P^-1 N' transposed: the products then run over many rows
             # at once, each row's dot product still summed in its own order (bit-identical)
-            "mats": {"KFULL_T": kfull_t, "A_UT": a_ut, "F2": f2, "PHI_YT": phi_yt,
-                     "P_INV_T": p_inv.T, "NORMALS_FT": normals[finite_rows].T, "HN_T": hn.T,
-                     "GRAM": gram, "AM": am},
-            "finite_rows": finite_rows,
+            "mats": {"KFULL_T": kfull_t, "A_UQT": _pad_columns(a_ut[:, ax_rows]), "F2": f2,
+                     "PHI_YT": phi_yt,
+                     "P_INV_T": _pad_columns(p_inv.T),
+                     "NORMALS_FT": _pad_columns(normals[finite_rows].T),
+                     "HN_T": _pad_columns(hn.T),
+                     "GRAM_FF": _pad_columns(gram[np.ix_(finite_rows, finite_rows)]),
+                     "AM": am},
+            "finite_rows": finite_rows, "ax_src": ax_src,
+            "finite_index": _finite_index(finite_rows, 2 * m),
             "vecs": {"C": c, "B": b, "BD": bd, "GAIN": gain, "M_R": m_r, "M_D": m_d,
                      "K_LQ": k_lq, "SCALE": scale, "L0": l0, "U0": u0, "Q0": q0}}
+
+
+def _finite_index(finite_rows: np.ndarray, m2: int) -> np.ndarray:
+    """Each one-sided row's position among ``finite_rows`` (-1: its bound is never finite)."""
+    index = np.full(m2, -1, np.int64)
+    index[finite_rows] = np.arange(finite_rows.size)
+    return index
+
+
+def _row_sources(a_ut: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The shortcut's rows ``ax = A_u du`` from the columns of ``a_ut = A_u'`` without the
+    repeated work: a unit row is ``du_k``, a zero row 0, a row equal to an earlier one that
+    row (the stroke rows' lower and upper sides share theirs) -- the same numbers, since
+    the other terms of its sum are exact zeros. Returns the distinct other rows (indices into
+    the columns) and each row's source in ``[du (N), their products, 0]``."""
+    nh, m = a_ut.shape
+    dense, src, seen = [], np.empty(m, np.int64), {}
+    for j in range(m):
+        col = a_ut[:, j]
+        nz = np.flatnonzero(col)
+        if nz.size == 0:
+            src[j] = -1
+        elif nz.size == 1 and col[nz[0]] == 1.0:
+            src[j] = nz[0]
+        else:
+            key = col.tobytes()
+            if key not in seen:
+                seen[key] = len(dense)
+                dense.append(j)
+            src[j] = nh + seen[key]
+    zero = nh + len(dense)
+    src[src < 0] = zero
+    return np.array(dense, np.int64), src
+
+
+def _pad_columns(a: np.ndarray, multiple: int = 4) -> np.ndarray:
+    """``a`` with zero columns appended up to a multiple of ``multiple``: a loop over a fixed
+    count that is a multiple of the vector width is vectorised at -O2 (gcc's cheap cost
+    model, no remainder loop)."""
+    extra = -a.shape[1] % multiple
+    return np.hstack([a, np.zeros((a.shape[0], extra))]) if extra else a
 
 
 def _num(v: float, single: bool) -> str:
@@ -217,14 +273,17 @@ typedef struct {{
     int last_iterations;
     int n_active;
     int active_sorted[{U}_NV + 1];
+    int warm_n;                   /* the next solve starts from active[0 .. warm_n) */
+    int factor_valid;             /* chol: the factor of that set's Gram block */
     /* workspace */
     {name}_real z0[{U}_NZ];
     {name}_real du[{U}_NH];
-    {name}_real ax[{U}_M];
+    {name}_real ax[{U}_NH + {U}_M + 4];   /* du, then the shortcut's distinct rows */
     {name}_real free_y[{U}_NY];
     {name}_real xn[{U}_N];
     {name}_real b[2 * {U}_M];
-    {name}_real slack[2 * {U}_M];
+    {name}_real slack[2 * {U}_M + 4];
+    {name}_real direction[2 * {U}_M + 4];
     unsigned char is_active[2 * {U}_M];
     int active[{U}_NV + 1];
     {name}_real mult[{U}_NV + 1];
@@ -271,21 +330,35 @@ def _source(sp: dict, name: str, single: bool) -> str:
            f"typedef {name}_real real;\n\n",
            f"#define N {U}_N\n#define NZ {U}_NZ\n#define NH {U}_NH\n#define NV {U}_NV\n"
            f"#define M {U}_M\n#define M2 (2 * {U}_M)\n#define NY {n_y}\n"
+           f"#define NVP {sp['mats']['P_INV_T'].shape[1]}\n"
            f"#define K_OUT {sp['k_out']}\n"
-           f"#define MAX_ITER {sp['max_iter']}\n\n"]
+           f"#define MAX_ITER {sp['max_iter']}\n"
+           f"#define REFINE_AFTER_STEPS {REFINE_AFTER_STEPS}\n\n"]
     unused = {"PHI_YT": not sp["stroke"], "KFULL_T": not sp["shortcut"],
-              "A_UT": not sp["shortcut"]}
+              "A_UQT": not sp["shortcut"]}
     for key, a in sp["mats"].items():
         if a.size and not unused.get(key, False):
             out.append(_array(key, a, single))
     for key, a in sp["vecs"].items():
         if a.size:
             out.append(_array(key, a, single))
+    if sp["shortcut"]:
+        src = [str(int(j)) for j in sp["ax_src"]]
+        lines = [", ".join(src[i:i + 16]) for i in range(0, len(src), 16)]
+        n_u = int(sp["ax_src"].max()) - sp["nh"]
+        out.append(f"#define NU {n_u}\n#define NUP {sp['mats']['A_UQT'].shape[1]}\n"
+                   "/* each row's shortcut value in [du, A_UQT' du, 0] */\n"
+                   "static const int AX_SRC[M] = {\n    " + ",\n    ".join(lines) + "\n};\n")
     rows = [str(int(j)) for j in sp["finite_rows"]]
     lines = [", ".join(rows[i:i + 16]) for i in range(0, len(rows), 16)]
-    out.append(f"#define NF {len(rows)}\n"
-               "/* the rows of NORMALS_FT: the one-sided rows whose bound can be finite */\n"
+    out.append(f"#define NF {len(rows)}\n#define NFP {sp['mats']['NORMALS_FT'].shape[1]}\n"
+               "/* the rows of NORMALS_FT and GRAM_FF: the one-sided rows whose bound can be "
+               "finite */\n"
                "static const int FROW[NF] = {\n    " + ",\n    ".join(lines) + "\n};\n")
+    items = [str(int(v)) for v in sp["finite_index"]]
+    lines = [", ".join(items[i:i + 16]) for i in range(0, len(items), 16)]
+    out.append("/* each one-sided row's position in FROW (-1: never finite) */\n"
+               "static const int FIDX[M2] = {\n    " + ",\n    ".join(lines) + "\n};\n")
     scalars = {"CD": sp["cd"], "TS": sp["ts"], "ILIM": sp["ilim"], "RLIM": sp["rlim"],
                "VMAX": sp["vmax"], "AMAX": sp["amax"], "DZ_WIDTH": sp["dz_width"],
                "DZ_THRESHOLD": sp["dz_threshold"], "UNIT": sp["unit"], "CMD_LIMIT": sp["cmd_limit"],
@@ -346,20 +419,20 @@ static real dead_zone(real u, real width, real threshold)
     return u * (1 + width / threshold);
 }
 
-/* Extend the Cholesky factor of GRAM[A, A] by the row and column of p; returns the new
+/* Extend the Cholesky factor of G[A, A] by the row and column of p; returns the new
    diagonal element squared (<= 0: p depends on the active constraints). */
-static real chol_append(real chol[][NV + 1], const int* active, int n_act, int p)
+static real chol_append(real chol[][NV + 1], const int* restrict active, int n_act, int p)
 {
     int i, k;
     real acc, d2;
     for (i = 0; i < n_act; ++i) {
-        acc = GRAM[active[i]][p];
+        acc = GRAM_FF[FIDX[active[i]]][FIDX[p]];
         for (k = 0; k < i; ++k) {
             acc -= chol[i][k] * chol[n_act][k];
         }
         chol[n_act][i] = acc / chol[i][i];
     }
-    d2 = GRAM[p][p];
+    d2 = GRAM_FF[FIDX[p]][FIDX[p]];
     for (k = 0; k < n_act; ++k) {
         d2 -= chol[n_act][k] * chol[n_act][k];
     }
@@ -369,8 +442,38 @@ static real chol_append(real chol[][NV + 1], const int* active, int n_act, int p
     return d2;
 }
 
+/* The factor without the d-th of its n_act rows and columns, in O(n_act^2): the rows below d
+   lose their entry in column d, which the trailing block takes up as a rank-one update
+   (rotations), then move up and left by one. */
+static void chol_remove(real chol[][NV + 1], int n_act, int d)
+{
+    int i, j, k;
+    real lkk, vk, rkk, c, sn;
+    for (k = d + 1; k < n_act; ++k) {
+        lkk = chol[k][k];
+        vk = chol[k][d];
+        rkk = SQRT(lkk * lkk + vk * vk);
+        c = rkk / lkk;
+        sn = vk / lkk;
+        chol[k][k] = rkk;
+        for (i = k + 1; i < n_act; ++i) {
+            chol[i][k] = (chol[i][k] + sn * chol[i][d]) / c;
+            chol[i][d] = c * chol[i][d] - sn * chol[i][k];
+        }
+    }
+    for (i = d; i < n_act - 1; ++i) {
+        for (j = 0; j < d; ++j) {
+            chol[i][j] = chol[i + 1][j];
+        }
+        for (j = d; j <= i; ++j) {
+            chol[i][j] = chol[i + 1][j + 1];
+        }
+    }
+}
+
 /* out = M^-1 rhs with M = L L' (forward then back substitution) */
-static void chol_solve(real chol[][NV + 1], int n_act, const real* rhs, real* out)
+static void chol_solve(real chol[][NV + 1], int n_act, const real* restrict rhs,
+                       real* restrict out)
 {
     int i, k;
     real acc;
@@ -390,98 +493,183 @@ static void chol_solve(real chol[][NV + 1], int n_act, const real* rhs, real* ou
     }
 }
 
+/* Remove the d-th of the n_act active constraints: factor, set, multipliers. */
+static void drop_active(STATE* s, int n_act, int d)
+{
+    int i;
+    chol_remove(s->chol, n_act, d);
+    s->is_active[s->active[d]] = 0;
+    for (i = d; i < n_act - 1; ++i) {
+        s->active[i] = s->active[i + 1];
+        s->mult[i] = s->mult[i + 1];
+    }
+    s->mult[n_act - 1] = s->mult[n_act];
+}
+
+/* slack[i] = n_j' x - b_j for the rows j = FROW[i], all rows side by side (the transposed
+   normals, padded to NFP columns, so that the loop is vectorised): each summed in its own
+   order. */
+static void slacks(STATE* s, const real* restrict x)
+{
+    const real* restrict b = s->b;
+    real* restrict slack = s->slack;
+    int i, k;
+    real acc;
+    for (i = 0; i < NF; ++i) {
+        slack[i] = -b[FROW[i]];
+    }
+    for (i = NF; i < NFP; ++i) {
+        slack[i] = 0;
+    }
+    for (k = 0; k < NV; ++k) {
+        const real* restrict nk = NORMALS_FT[k];
+        acc = x[k];
+        for (i = 0; i < NFP; ++i) {
+            slack[i] += nk[i] * acc;
+        }
+    }
+}
+
+/* The slacks after the primal step t z, z = P^-1 (n_p - N_A' r), in O(NF n_act):
+   N z = G[:, p] - G[:, A] r from the Gram matrix (its finite rows and columns, padded to
+   NFP columns: the loops are vectorised). */
+static void step_slacks(STATE* s, int n_act, int p, real t)
+{
+    real* restrict slack = s->slack;
+    real* restrict dir = s->direction;
+    const real* restrict g = GRAM_FF[FIDX[p]];
+    int i, a;
+    real ra;
+    for (i = 0; i < NFP; ++i) {
+        dir[i] = g[i];
+    }
+    for (a = 0; a < n_act; ++a) {
+        const real* restrict ga = GRAM_FF[FIDX[s->active[a]]];
+        ra = s->r[a];
+        for (i = 0; i < NFP; ++i) {
+            dir[i] -= ga[i] * ra;
+        }
+    }
+    for (i = 0; i < NFP; ++i) {
+        slack[i] += t * dir[i];
+    }
+}
+
+/* The inactive row with a finite bound and the most negative slack below -TOL_VIOLATION
+   (-1: none), its slack in *worst_out. */
+static int most_violated(const STATE* s, real* worst_out)
+{
+    int i, j, p = -1;
+    real worst = -TOL_VIOLATION;
+    for (i = 0; i < NF; ++i) {
+        j = FROW[i];
+        if (s->slack[i] < worst && !s->is_active[j] && s->b[j] > -INFINITY) {
+            worst = s->slack[i];
+            p = j;
+        }
+    }
+    *worst_out = worst;
+    return p;
+}
+
 """
 
 
 def _solver_c(fn) -> str:
     return """\
-/* Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983) for n_j' v >= b_j,
-   n = [A; -A] (scaled), b = [l; -u] (scaled): tlw.design.mpc_qp.solve_dual_active_set.
-   Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the solution in x_out, the
-   working set in s->active[0 .. *n_active). */
-static int solve_dual_active_set(STATE* s, const real* q, const real* lower,
-                                 const real* upper, real* x_out, int* n_active,
-                                 int* iterations)
+/* The minimiser with the n_act active rows as equalities, x = x0 + P^-1 N_A' l with
+   M l = b_A - N_A x0, less the row of the most negative multiplier until none is negative:
+   a dual-feasible point. Returns the rows left; the rows dropped are added to *drops. */
+static int equality_start(STATE* s, const real* restrict q, const real* restrict x0,
+                          real* restrict x, int n_act, int* drops)
 {
-    real* b = s->b;
-    unsigned char* is_active = s->is_active;
-    int* active = s->active;
-    real* mult = s->mult;
-    real* rhs = s->rhs;
-    real* r = s->r;
-    real* slack = s->slack;
-    real x[NV], dz[NV];
-    int n_act = 0, it = 0;
-    int i, j, k, p, drop;
-    real acc, sj, worst, sp_, zn, t1, t2, t;
-    const real tol = TOL_VIOLATION;
-    for (j = 0; j < M2; ++j) {
-        b[j] = (j < M ? lower[j] : -upper[j - M]) * SCALE[j];
-        is_active[j] = 0;
+    const real* restrict b = s->b;
+    int* restrict active = s->active;
+    real* restrict mult = s->mult;
+    real* restrict rhs = s->rhs;
+    real dz[NVP];
+    int i, k, worst_i;
+    real acc, least;
+    while (n_act > 0) {
+        for (i = 0; i < n_act; ++i) {          /* b_j - n_j' x0 = b_j + (P^-1 n_j)' q */
+            const real* restrict h = HN_T[active[i]];
+            acc = b[active[i]];
+            for (k = 0; k < NV; ++k) {
+                acc += h[k] * q[k];
+            }
+            rhs[i] = acc;
+        }
+        chol_solve(s->chol, n_act, rhs, mult);
+        worst_i = -1;
+        least = 0;
+        for (i = 0; i < n_act; ++i) {
+            if (mult[i] < least) {
+                least = mult[i];
+                worst_i = i;
+            }
+        }
+        if (worst_i < 0) {
+            break;
+        }
+        drop_active(s, n_act, worst_i);
+        n_act -= 1;
+        *drops += 1;
     }
-    /* x = -(P^-1 q) */
-    for (k = 0; k < NV; ++k) {
-        x[k] = 0;
+    for (k = 0; k < NVP; ++k) {
+        dz[k] = 0;
     }
-    for (i = 0; i < NV; ++i) {
-        acc = q[i];
-        for (k = 0; k < NV; ++k) {
-            x[k] += P_INV_T[i][k] * acc;
+    for (i = 0; i < n_act; ++i) {
+        const real* restrict h = HN_T[active[i]];
+        acc = mult[i];
+        for (k = 0; k < NVP; ++k) {         /* HN_T's rows padded to NVP */
+            dz[k] += h[k] * acc;
         }
     }
     for (k = 0; k < NV; ++k) {
-        x[k] = -x[k];
+        x[k] = x0[k] + dz[k];
     }
-    for (i = 0; i < NV + 1; ++i) {
-        for (k = 0; k < NV + 1; ++k) {
-            s->chol[i][k] = 0;
-        }
-    }
-#define FINISH(code) do { for (k = 0; k < NV; ++k) { x_out[k] = x[k]; } \\
-        *n_active = n_act; *iterations = it; return (code); } while (0)
+    return n_act;
+}
+
+/* Goldfarb & Idnani's iterations from the dual-feasible x with *n_active rows and their
+   multipliers: add the most violated row, dropping those whose multiplier would turn
+   negative, until none is violated; at most budget iterations. Returns the code; the rows
+   active in *n_active, the primal steps in *steps, the iterations in *iterations. */
+static int dual_iterations(STATE* s, real* restrict x, int budget, int* n_active, int* steps,
+                           int* iterations)
+{
+    unsigned char* restrict is_active = s->is_active;
+    int* restrict active = s->active;
+    real* restrict mult = s->mult;
+    real* restrict rhs = s->rhs;
+    real* restrict r = s->r;
+    real dz[NVP];
+    int n_act = *n_active, it = 0, code = 0;
+    int i, k, p, drop;
+    real acc, sp_, zn, t1, t2, t;
+    *steps = 0;
     for (;;) {
-        /* the most violated inactive row with a finite bound: slack_j = n_j' x - b_j */
-        for (i = 0; i < NF; ++i) {
-            slack[i] = -b[FROW[i]];
-        }
-        for (k = 0; k < NV; ++k) {
-            acc = x[k];
-            for (i = 0; i < NF; ++i) {
-                slack[i] += NORMALS_FT[k][i] * acc;
-            }
-        }
-        p = -1;
-        worst = -tol;
-        for (i = 0; i < NF; ++i) {
-            j = FROW[i];
-            if (is_active[j] || !(b[j] > -INFINITY)) {
-                continue;
-            }
-            sj = slack[i];
-            if (sj < worst) {
-                worst = sj;
-                p = j;
-            }
-        }
+        p = most_violated(s, &sp_);
         if (p < 0) {
             break;
         }
         if (n_act > NV) {       /* more active rows than variables: dependent */
-            FINISH(1);
+            code = 1;
+            break;
         }
-        sp_ = worst;
         mult[n_act] = 0;
         for (;;) {
             it += 1;
-            if (it > MAX_ITER) {
-                FINISH(2);
+            if (it > budget) {
+                code = 2;
+                break;
             }
             /* dual direction r = M^-1 N_A' P^-1 n_p; z = P^-1 (n_p - N_A r), z' n_p = zn */
             for (i = 0; i < n_act; ++i) {
-                rhs[i] = GRAM[active[i]][p];
+                rhs[i] = GRAM_FF[FIDX[active[i]]][FIDX[p]];
             }
             chol_solve(s->chol, n_act, rhs, r);
-            zn = GRAM[p][p];
+            zn = GRAM_FF[FIDX[p]][FIDX[p]];
             for (i = 0; i < n_act; ++i) {
                 zn -= rhs[i] * r[i];
             }
@@ -496,52 +684,178 @@ static int solve_dual_active_set(STATE* s, const real* q, const real* lower,
             t2 = zn > TOL_CURVATURE ? -sp_ / zn : INFINITY;
             t = t2 < t1 ? t2 : t1;
             if (t == INFINITY) {
-                FINISH(1);
+                code = 1;
+                break;
             }
             for (i = 0; i < n_act; ++i) {
                 mult[i] -= t * r[i];
             }
             mult[n_act] += t;
             if (t2 < INFINITY) {        /* primal step along z = P^-1 (n_p - N_A r) */
-                for (k = 0; k < NV; ++k) {
-                    dz[k] = HN_T[p][k];
+                const real* restrict hp = HN_T[p];
+                *steps += 1;
+                for (k = 0; k < NVP; ++k) {
+                    dz[k] = hp[k];
                 }
                 for (i = 0; i < n_act; ++i) {
-                    const real* h = HN_T[active[i]];
+                    const real* restrict h = HN_T[active[i]];
                     acc = r[i];
-                    for (k = 0; k < NV; ++k) {
+                    for (k = 0; k < NVP; ++k) {
                         dz[k] -= h[k] * acc;
                     }
                 }
                 for (k = 0; k < NV; ++k) {
                     x[k] += t * dz[k];
                 }
+                if (2 * (n_act + 1) < NV) {     /* the Gram update is the cheaper */
+                    step_slacks(s, n_act, p, t);
+                } else {
+                    slacks(s, x);
+                }
                 sp_ += t * zn;
             }
             if (t == t2) {              /* full step: p joins the active set */
                 if (chol_append(s->chol, active, n_act, p) <= 0) {
-                    FINISH(1);
+                    code = 1;
+                    break;
                 }
                 active[n_act] = p;
                 is_active[p] = 1;
                 n_act += 1;
                 break;
             }
-            /* partial step: the constraint `drop` leaves the active set; refactor */
-            is_active[active[drop]] = 0;
-            for (i = drop; i < n_act - 1; ++i) {
-                active[i] = active[i + 1];
-                mult[i] = mult[i + 1];
-            }
-            mult[n_act - 1] = mult[n_act];
+            /* partial step: the constraint `drop` leaves the active set */
+            drop_active(s, n_act, drop);
             n_act -= 1;
-            for (i = 0; i < n_act; ++i) {
-                chol_append(s->chol, active, i, active[i]);
+        }
+        if (code != 0) {
+            break;
+        }
+    }
+    *n_active = n_act;
+    *iterations = it;
+    return code;
+}
+
+/* One attempt of solve_dual_active_set from the first n_warm rows of s->active (0: cold).
+   Goldfarb & Idnani's dual active-set method (Math. Programming 27, 1983) for n_j' v >= b_j,
+   n = [A; -A] (scaled), b = [l; -u] (scaled): tlw.design.mpc_qp.solve_dual_active_set. */
+static int dual_active_set(STATE* s, const real* restrict q, const real* restrict lower,
+                           const real* restrict upper, real* restrict x, int n_warm,
+                           int* n_active, int* iterations)
+{
+    real* restrict b = s->b;
+    unsigned char* restrict is_active = s->is_active;
+    int* restrict active = s->active;
+    real x0[NVP];
+    int n_act = 0, it = 0, code = 0, reuse, refined = 0, drops, steps, it_dual;
+    int i, j, k;
+    real acc;
+    for (j = 0; j < M; ++j) {
+        b[j] = lower[j] * SCALE[j];
+    }
+    for (j = 0; j < M; ++j) {
+        b[M + j] = -upper[j] * SCALE[M + j];
+    }
+    for (j = 0; j < M2; ++j) {
+        is_active[j] = 0;
+    }
+    /* the unconstrained minimiser x0 = -(P^-1 q) (P_INV_T's rows padded to NVP) */
+    for (k = 0; k < NVP; ++k) {
+        x0[k] = 0;
+    }
+    for (i = 0; i < NV; ++i) {
+        const real* restrict pi = P_INV_T[i];
+        acc = q[i];
+        for (k = 0; k < NVP; ++k) {
+            x0[k] += pi[k] * acc;
+        }
+    }
+    for (k = 0; k < NV; ++k) {
+        x0[k] = -x0[k];
+    }
+    /* warm start: the usable guessed rows (a finite bound, independent of those before
+       them), the minimiser with them as equalities, less the most negative multiplier's row
+       until none is negative: a dual-feasible start, as the cold one. The last solve's
+       factor serves when the set is its working set, unchanged and all usable. */
+    reuse = n_warm > 0 && s->factor_valid && n_warm <= NV;
+    if (reuse) {
+        for (i = 0; i < n_warm; ++i) {
+            j = active[i];
+            if (j < 0 || j >= M2 || is_active[j] || !(b[j] > -INFINITY) || FIDX[j] < 0) {
+                reuse = 0;
+                break;
+            }
+            is_active[j] = 1;
+        }
+        if (reuse) {
+            n_act = n_warm;
+        } else {
+            for (j = 0; j < M2; ++j) {
+                is_active[j] = 0;
             }
         }
     }
-    FINISH(0);
-#undef FINISH
+    s->factor_valid = 0;
+    for (i = 0; i < (reuse ? 0 : n_warm); ++i) {
+        j = active[i];
+        if (n_act == NV || j < 0 || j >= M2 || is_active[j] || !(b[j] > -INFINITY)
+            || FIDX[j] < 0) {
+            continue;
+        }
+        if (chol_append(s->chol, active, n_act, j) <= TOL_CURVATURE) {
+            continue;
+        }
+        active[n_act] = j;
+        is_active[j] = 1;
+        n_act += 1;
+    }
+    /* then the dual iterations; once they end after REFINE_AFTER_STEPS primal steps or more,
+       x afresh as the minimiser on the final working set (the steps accumulate rounding),
+       and on (once) if a row is violated then */
+    for (;;) {
+        drops = 0;
+        if (n_act > 0) {
+            n_act = equality_start(s, q, x0, x, n_act, &drops);
+            it += drops;
+        } else {
+            for (k = 0; k < NV; ++k) {
+                x[k] = x0[k];
+            }
+        }
+        slacks(s, x);           /* then updated along each primal step */
+        code = dual_iterations(s, x, MAX_ITER - it, &n_act, &steps, &it_dual);
+        it += it_dual;
+        if (code != 0 || refined || steps < REFINE_AFTER_STEPS) {
+            break;
+        }
+        refined = 1;
+    }
+    *n_active = n_act;
+    *iterations = it;
+    s->factor_valid = code == 0;
+    return code;
+}
+
+/* Warm-started from the last solve's working set (s->active[0 .. n_warm)), repeated cold if
+   that fails, so that the code is the cold start's. Returns 0 (solved), 1 (infeasible) or 2
+   (iteration limit); the solution in x_out, the working set in s->active[0 .. *n_active)
+   (none after a failure), the iterations of both attempts in *iterations. */
+static int solve_dual_active_set(STATE* s, const real* q, const real* lower,
+                                 const real* upper, real* x_out, int n_warm, int* n_active,
+                                 int* iterations)
+{
+    int it_warm = 0;
+    int code = dual_active_set(s, q, lower, upper, x_out, n_warm, n_active, iterations);
+    if (code != 0 && n_warm > 0) {
+        it_warm = *iterations;
+        code = dual_active_set(s, q, lower, upper, x_out, 0, n_active, iterations);
+        *iterations += it_warm;
+    }
+    if (code != 0) {
+        *n_active = 0;
+    }
+    return code;
 }
 
 """
@@ -643,6 +957,7 @@ def _step_c(sp: dict, name: str, fn, f) -> str:
         a("""\
     {
         int feasible = 1;
+        real* restrict ext = s->ax;
         for (j = 0; j < NH; ++j) {
             s->du[j] = 0;
         }
@@ -652,17 +967,28 @@ def _step_c(sp: dict, name: str, fn, f) -> str:
                 s->du[j] += KFULL_T[i][j] * zi;
             }
         }
-        for (j = 0; j < M; ++j) {
-            s->ax[j] = 0;
+        for (j = 0; j < NH; ++j) {
+            ext[j] = s->du[j];
+        }
+""")
+        if sp["mats"]["A_UQT"].size:
+            a("""\
+        for (j = 0; j < NUP; ++j) {        /* the distinct dense rows, padded: vectorised */
+            ext[NH + j] = 0;
         }
         for (i = 0; i < NH; ++i) {
+            const real* restrict a_i = A_UQT[i];
             real dui = s->du[i];
-            for (j = 0; j < M; ++j) {
-                s->ax[j] += A_UT[i][j] * dui;
+            for (j = 0; j < NUP; ++j) {
+                ext[NH + j] += a_i[j] * dui;
             }
         }
-        for (j = 0; j < M; ++j) {
-            if (!(s->ax[j] >= lb[j] && s->ax[j] <= ub[j])) {
+""")
+        a("""\
+        ext[NH + NU] = 0;
+        for (j = 0; j < M; ++j) {         /* ax_j = ext[AX_SRC[j]] */
+            real ax_j = ext[AX_SRC[j]];
+            if (!(ax_j >= lb[j] && ax_j <= ub[j])) {
                 feasible = 0;
                 break;
             }
@@ -684,7 +1010,8 @@ def _step_c(sp: dict, name: str, fn, f) -> str:
             }
             s->q[j] = acc;
         }
-        code = solve_dual_active_set(s, s->q, lb, ub, s->x_out, &n_act, &iterations);
+        code = solve_dual_active_set(s, s->q, lb, ub, s->x_out, s->warm_n, &n_act,
+                                     &iterations);
         if (code == 0) {
             status = 1;
             for (i = 0; i < NH; ++i) {
@@ -694,6 +1021,7 @@ def _step_c(sp: dict, name: str, fn, f) -> str:
             status = 1 + code;
         }
     }
+    s->warm_n = n_act;          /* none after the shortcut or a failure: a cold start next */
     fallback = 0;
     if (status <= 1) {
         s->has_plan = 1;
@@ -785,6 +1113,8 @@ void {name}_reset({name}_state* s)
     s->last_fallback = {name.upper()}_FALLBACK_NONE;
     s->last_iterations = 0;
     s->n_active = 0;
+    s->warm_n = 0;
+    s->factor_valid = 0;
 }}
 
 void {name}_init({name}_state* s)

@@ -5,8 +5,9 @@ Two independent implementations agreeing: closed-loop runs on the nonlinear plan
 same step at the load sweep's heaviest mass (2x), a step onto the lower stroke limit (the
 soft stroke rows active) and a -6000 N force step (the voltage limit active) -- and their
 references and measurements are replayed through the Python MPC (reset, then ``step``) and
-the compiled C ``step``: the commands agree to 1e-6 V, the status and the active set at every
-sample. Then the C controller, called through ctypes, runs in the runner's loop in place of
+the compiled C ``step``: the commands agree to 1e-6 V, the status, the active set and the
+solver's iterations (both warm-started from the last sample's working set) at every sample.
+Then the C controller, called through ctypes, runs in the runner's loop in place of
 the Python one and reproduces its run. The C is compiled with ``cc -std=c99 -O2 -Wall -Wextra
 -Werror -pedantic``; without a C compiler the checks are skipped.
 """
@@ -151,6 +152,8 @@ def _replay(ctrl: MPC, lib: CLib, res):
             status_mismatch.append(k)
         elif ctrl.active_set_ != lib.active_set():
             active_mismatch.append(k)
+        elif status == "solved" and ctrl._qp_state[1] != lib.iterations():
+            active_mismatch.append(k)          # the same iterations: the same warm start
         if status == "solved":
             solved += 1
             iters = max(iters, lib.iterations())
