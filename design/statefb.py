@@ -52,7 +52,7 @@ from tlw.design.plant_model import DesignModel
 from tlw.identify.kalman import DEFAULT_PROCESS_NOISE, PlantStateEstimator
 
 __all__ = ["BRYSON", "FeedbackGains", "balance_system", "ackermann_gain", "near_cancelled",
-           "default_poles", "place_gains", "bryson_weights", "lqr_gains", "augment", "tracking_gains",
+           "default_poles", "place_gains", "bryson_weights", "output_rate_weight", "lqr_gains", "augment", "tracking_gains",
            "LinearObserver", "kalman_gain", "KalmanObserver", "StateFeedback", "default_measured",
            "MARGIN_RESERVE", "MARGIN_TARGETS", "LOAD_MASS_FACTORS", "PLACE_BANDWIDTHS_RAD_S",
            "LQR_COMMAND_SCALES_V", "LoopMargins", "loop_stability_margins", "design_margins",
@@ -70,6 +70,15 @@ _N_PHYSICAL = {"none": 4, "first": 5, "second": 6}
 #: the offsets staying below 10 um (``python -m tlw.identified_designs``). Observing the
 #: pressures, the loop stays stable for any friction and keeps the whole gain.
 STROKE_ONLY_INTEGRAL_SCALE = 0.03
+#: Bryson's largest stroke rate [m/s] for a model whose states are not the plant's, in the
+#: margin-tuned LQR (:func:`output_rate_weight`): without the pressures, which damp the plant's
+#: LQR, the rate weight is what damps the loop. (The dead-beat's state feedback keeps the
+#: stroke-only weights: with this rate weight it chatters on the identified models.) Measured
+#: on the models identified at the centred valve (``python -m tlw.identified_designs``, LQR
+#: from the ARX model): 0.1 m/s (the plant's rate weight) ends in a 12 um limit cycle under
+#: a 2 kN force; 0.03 m/s settles at 1.75x the plant LQR's worst IAE, 0.01 m/s at 1.23x;
+#: 0.003 m/s misses the margin reserve.
+STROKE_ONLY_RATE_M_PER_S = 0.01
 
 #: stroke error [m], rate [m/s], pressure deviation [Pa], error integral [m s] and command [V].
 BRYSON = {"stroke_m": 1e-3, "rate_m_per_s": 0.1, "pressure_Pa": 5e6, "integral_m_s": 1e-4,
@@ -292,6 +301,20 @@ def bryson_weights(design_model: DesignModel) -> tuple[np.ndarray, float]:
         q[:n, :n] = C.T @ C / BRYSON["stroke_m"] ** 2
     q[n, n] = 1 / BRYSON["integral_m_s"] ** 2
     return q, 1 / BRYSON["command_V"] ** 2
+
+
+def output_rate_weight(design_model: DesignModel) -> np.ndarray:
+    """The LQR's weight (n+1, n+1) on the stroke's rate for a model whose states are not the
+    plant's: Cv' Cv / :data:`STROKE_ONLY_RATE_M_PER_S` ^2 with Cv = C (A - I) / Ts, the model's
+    one-sample stroke increment per second; zeros for a model with the plant's states (whose
+    Bryson weights hold the rate itself)."""
+    A, B, C, aa, _, _ = _design_arrays(design_model)
+    n = A.shape[0]
+    w = np.zeros((n + 1, n + 1))
+    if not is_physical_model(design_model):
+        cv = C @ (A - np.eye(n)) / design_model.sample_time_s
+        w[:n, :n] = cv.T @ cv / STROKE_ONLY_RATE_M_PER_S ** 2
+    return w
 
 
 def lqr_gains(design_model: DesignModel, Q=None, R=None) -> FeedbackGains:
@@ -844,7 +867,8 @@ def margin_tuned(design_model: DesignModel, method: str = "place", *,
     """The fastest member of a one-scalar family of designs whose own loops keep the margins.
 
     Families: ``method="place"``, :func:`default_poles` at each bandwidth of
-    :data:`PLACE_BANDWIDTHS_RAD_S`; ``"lqr"``, :func:`bryson_weights` with the largest command
+    :data:`PLACE_BANDWIDTHS_RAD_S`; ``"lqr"``, :func:`bryson_weights` (plus
+    :func:`output_rate_weight` for a model without the plant's states) with the largest command
     of :data:`LQR_COMMAND_SCALES_V` (R = 1 / u^2: a larger u is faster). Tried fastest first,
     the first member is returned whose :func:`design_margins` (the Kalman filter in the loop)
     meet ``reserve`` (default :data:`MARGIN_RESERVE`) on the design model and, for a model with
@@ -885,6 +909,7 @@ def margin_tuned(design_model: DesignModel, method: str = "place", *,
     elif method == "lqr":
         scalar, values = "command_scale_V", LQR_COMMAND_SCALES_V
         q, r = bryson_weights(design_model)
+        q = q + output_rate_weight(design_model)
 
         def build(v):
             return StateFeedback(design_model, method="lqr", Q=q, R=r * (BRYSON["command_V"] / v) ** 2,

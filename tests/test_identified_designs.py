@@ -5,16 +5,17 @@ plant (the whole grid, every structure and controller with all sweeps, is
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tlw.cli import main
 from tlw.design.catalogue import build_controller
-from tlw.design.evaluate import DEFAULT_SCENARIO, judged_run
-from tlw.design.plant_model import design_model_from_file
-from tlw.design.statefb import STROKE_ONLY_INTEGRAL_SCALE
+from tlw.design.evaluate import DEFAULT_SCENARIO, evaluate_controller, judged_run
+from tlw.design.plant_model import design_model_from_file, design_model_from_plant
+from tlw.design.statefb import STROKE_ONLY_INTEGRAL_SCALE, output_rate_weight
 from tlw.design.sweeps import load_mass_variants
 from tlw.design.verification import verify_on_plant
-from tlw.identified_designs import markdown_table
+from tlw.identified_designs import IAE_RATIO_LIMIT, markdown_table
 from tlw.plant.params import load_params
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -46,10 +47,23 @@ def test_designs_from_the_hold_model_settle_on_the_plant(hold_model, name):
     assert hold.closed_loop_stable and abs(hold.gain_margin_dB) >= 6.0 and hold.phase_margin_deg >= 30.0
 
 
+def test_lqr_from_the_hold_model_passes_within_the_iae_limit(hold_model):
+    """Stroke-only, the LQR is damped by its weight on the stroke's rate: it passes the plant
+    verification (no limit cycle under the force steps) within 1.5x the plant LQR's IAE."""
+    params = load_params()
+    ev = evaluate_controller("lqr", hold_model)
+    assert ev.passed, ev.failures[:3]
+    plant = evaluate_controller("lqr", design_model_from_plant(params))
+    ratio = (np.nanmax(ev.mass_sweep["iae_m_s"].to_numpy(float))
+             / np.nanmax(plant.mass_sweep["iae_m_s"].to_numpy(float)))
+    assert ratio <= IAE_RATIO_LIMIT, ratio
+    assert np.any(output_rate_weight(hold_model) != 0.0)
+    assert not np.any(output_rate_weight(design_model_from_plant(params)))
+
+
 def test_stroke_only_state_feedback_has_a_reduced_integral(hold_model):
     sf = build_controller("statefb", hold_model)
     assert sf.measured == ("stroke_m",) and sf.integral_gain_scale == STROKE_ONLY_INTEGRAL_SCALE
-    from tlw.design.plant_model import design_model_from_plant
     full = build_controller("statefb", design_model_from_plant(load_params()))
     assert full.integral_gain_scale == 1.0 and "pressure_1_Pa" in full.measured
 
