@@ -137,17 +137,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-noise", action="store_true", help="record the noise-free, unquantised truth")
     p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("experiment", help="simulate a small-signal experiment for control (sliding about a constant speed)")
+    p = sub.add_parser("experiment", help="simulate a small-signal experiment for control (sliding about a constant speed, or held in closed loop)")
+    p.add_argument("--kind", choices=("sliding", "held"), default="sliding",
+                   help="sliding: open loop about a constant speed (default); held: the stand's position loop holds a creeping set point")
+    p.add_argument("--excitation-at", choices=("command", "reference"), default="command",
+                   help="held: where the multisine is added (default command)")
+    p.add_argument("--creep", type=float, default=0.012, metavar="V",
+                   help="held: rate of the creeping set point [m/s] (default 0.012; 0 holds it still, stick-slip)")
+    p.add_argument("--kp", type=float, metavar="K", help="held: the loop's gain [V/m] (default: gain margin 4 at the centred valve)")
     p.add_argument("--direction", choices=("extend", "retract"), default="extend",
                    help="direction the biased valve drives the piston (default extend)")
     p.add_argument("--bias-excess", type=float, default=0.1, metavar="U",
                    help="bias beyond the dead zone [V] (default 0.1)")
-    p.add_argument("--amplitude", type=float, default=0.01, metavar="U",
-                   help="multisine peak on top of the bias [V] (default 0.01)")
+    p.add_argument("--amplitude", type=float, metavar="U",
+                   help="multisine peak on top of the bias [V] (default 0.01); held: [V] on the command (default 0.005) or [m] on the reference (0.003)")
     p.add_argument("--period", type=float, default=4.0, metavar="T",
                    help="multisine period [s], the frequency resolution's inverse (default 4)")
     p.add_argument("--periods", type=int, default=3, metavar="N", help="recorded periods (default 3)")
-    p.add_argument("--band", default="0.25,20", metavar="F1,F2", help="multisine band [Hz] (default 0.25,20)")
+    p.add_argument("--band", metavar="F1,F2", help="multisine band [Hz] (default 0.25,20; held 0.25,10)")
     p.add_argument("--stroke", type=float, metavar="S", help="operating stroke the record is centred on [m]")
     p.add_argument("--load-mass", type=float, metavar="M", help="payload at the end point D [kg]")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the multisine phases and the noise")
@@ -178,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ss: estimate a direct term D (default yes; --no-feedthrough for a strictly proper model)")
     p.add_argument("--hold", action="store_true",
                    help="one model per sliding record, extrapolated to the centred valve (two or more openings per direction)")
+    p.add_argument("--closed-loop", nargs="?", const="two-stage", choices=("two-stage", "direct"), metavar="METHOD",
+                   help="closed-loop records (tlw experiment --kind held): the two-stage method (default) or the direct one; with --hold, one model per record extrapolated to the centred valve")
     p.add_argument("--decimate", type=int, default=1, metavar="N", help="keep every N-th sample after a zero-phase low-pass")
     p.add_argument("--mapping", metavar="TOML", help="column mapping for foreign files")
     p.add_argument("--free", metavar="NAMES", help="greybox: parameters to estimate, comma-separated")
@@ -338,13 +347,19 @@ def _cmd_simulate(args) -> None:
 def _cmd_experiment(args) -> None:
     from tlw.plant.outputs import write_sliding_experiment
     from tlw.plant.small_signal import SlidingSettings
-    for name in ("bias_excess", "amplitude", "period", "stroke", "load_mass"):
+    for name in ("bias_excess", "amplitude", "period", "stroke", "load_mass", "creep", "kp"):
         _finite("--" + name.replace("_", "-"), getattr(args, name))
+    band = args.band or ("0.25,10" if args.kind == "held" else "0.25,20")
     try:
-        f_min, f_max = (float(v) for v in args.band.split(","))
+        f_min, f_max = (float(v) for v in band.split(","))
     except ValueError:
-        raise UsageError(f"--band: expected two frequencies F1,F2 in Hz, got {args.band!r}") from None
+        raise UsageError(f"--band: expected two frequencies F1,F2 in Hz, got {band!r}") from None
     params = _params(args)
+    if args.kind == "held":
+        _held_experiment(args, params, f_min, f_max)
+        return
+    if args.amplitude is None:
+        args.amplitude = 0.01
     settings = SlidingSettings(direction=1 if args.direction == "extend" else -1,
                                bias_excess_V=args.bias_excess, amplitude_V=args.amplitude,
                                f_min_Hz=f_min, f_max_Hz=f_max, period_s=args.period,
@@ -357,6 +372,27 @@ def _cmd_experiment(args) -> None:
                          f"{op['stroke_rate_m_per_s'] * 1e3:+.2f} mm/s about {op['stroke_m']:.4g} m, "
                          f"stroke {summary['stroke_min_m']:.4f}..{summary['stroke_max_m']:.4f} m, "
                          f"payload {op['payload_kg']:g} kg")
+
+
+def _held_experiment(args, params, f_min: float, f_max: float) -> None:
+    from tlw.plant.held_experiment import HeldSettings
+    from tlw.plant.outputs import write_held_experiment
+    amplitude = {} if args.amplitude is None else {
+        "command_amplitude_V" if args.excitation_at == "command" else "reference_amplitude_m": args.amplitude}
+    settings = HeldSettings(excitation_at=args.excitation_at, f_min_Hz=f_min, f_max_Hz=f_max,
+                            period_s=args.period, periods=args.periods, stroke_m=args.stroke,
+                            kp_V_per_m=args.kp, creep_rate_m_per_s=args.creep, **amplitude)
+    summary = write_held_experiment(params, settings, Path(args.out), seed=args.seed,
+                                    noise=not args.no_noise, force=args.force)
+    op, loop, exc = summary["operating_point"], summary["loop"], summary["excitation"]
+    _emit(args, summary, f"{summary['samples']} samples written to {summary['files'][0]} (plot "
+                         f"{summary['files'][1]}): held by Kp {loop['kp_V_per_m']:.3g} V/m (crossover "
+                         f"{loop['crossover_rad_per_s']:.3g} rad/s, gain margin {loop['gain_margin']:.3g}), "
+                         f"set point creeping {loop['creep_rate_m_per_s'] * 1e3:+.1f} mm/s about "
+                         f"{op['stroke_m']:.4g} m (valve at {op['command_bias_V']:+.3g} V), multisine "
+                         f"{exc['amplitude_' + exc['unit']]:g} {exc['unit']} on the {exc['at']}, {exc['f_min_Hz']:g}-"
+                         f"{exc['f_max_Hz']:g} Hz, period {exc['period_s']:g} s; piston stuck "
+                         f"{100 * summary['stuck_fraction']:.0f} % of the record; payload {op['payload_kg']:g} kg")
 
 
 def _cmd_linearise(args) -> None:
@@ -388,7 +424,7 @@ def _cmd_identify(args) -> int:
         integrator=args.integrator, mapping=args.mapping, free=args.free, params_file=args.params,
         out=Path(args.out), force=args.force, decimate=args.decimate, delay_s=args.delay,
         feedthrough=args.feedthrough, hold=args.hold, max_evaluations=args.max_evaluations,
-        starts=args.starts)
+        starts=args.starts, closed_loop=args.closed_loop)
     _emit(args, summary, summary.pop("text"))
     return 0 if summary.get("converged", True) else 1
 

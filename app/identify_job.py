@@ -143,11 +143,81 @@ def _run_hold(exps, structure, order_values, split, integrator, decimate, delay_
     return {"model": str(out), "figures": figures, "files": [str(out)], "text": "\n".join(lines)}
 
 
+def _run_closed_loop(files, method, structure, order_values, split, integrator, decimate,
+                     feedthrough, out: Path, force: bool, *, hold, validation, mapping) -> dict:
+    """Closed-loop records through identify/closed_loop.py (the excitation column named in
+    each record's metadata)."""
+    from tlw.identify.closed_loop import identify_closed_loop, is_held
+    for flag, given in (("--validation", validation), ("--mapping", mapping)):
+        if given:
+            raise IdentificationError(f"--closed-loop: {flag} does not apply (each tlw record is split "
+                                      f"into estimation and validation parts)")
+    records = [read_stand_csv(f) for f in files]
+    bad = [str(f) for f, r in zip(files, records) if not is_held(r)]
+    if bad:
+        raise IdentificationError(f"--closed-loop: expected closed-loop records (tlw experiment --kind held), "
+                                  f"got {', '.join(bad)}")
+    options = dict(structure=structure, order=order_values, method=method, integrator=integrator,
+                   decimate=decimate, split=split, feedthrough=feedthrough)
+    if hold:
+        return _closed_loop_hold(records, files, options, out, force)
+    report = identify_closed_loop(records, **options)
+    if Path(out).suffix.lower() == ".mat":
+        from tlw.identify.matfile import write_identification_mat
+        written = write_identification_mat(report, out, force=force)
+    else:
+        written = write_identification(report, out, force=force)
+    settings = {**dict(report.model.settings), "dt_s": report.model.dt_s}
+    lines = [_text(structure, out, report.figures, settings, report.model)]
+    for stage in report.figures["closed_loop"]["stage_one"]:
+        if method == "two-stage":
+            lines.append(f"  {method}, stage 1 on {stage['record']}: FIR of {stage['fir_taps']} taps from "
+                         f"{stage['excitation_column']} to the command beyond the dead zone explains "
+                         f"{stage['explained_input_variance_percent']:.1f} % of its variance")
+        else:
+            lines.append(f"  direct method on {stage['record']} (biased under feedback: the input carries "
+                         f"the loop's response to the noise)")
+    return {"model": str(out), "figures": report.figures, "files": written, "text": "\n".join(lines)}
+
+
+def _closed_loop_hold(records, files, options: dict, out: Path, force: bool) -> dict:
+    """One closed-loop model per creeping record, extrapolated to the centred valve
+    (identify/hold.py), as ``--hold`` does with sliding records."""
+    from tlw.identify.closed_loop import identify_closed_loop
+    from tlw.identify.hold import hold_model
+    from tlw.identify.modelfile import save_model
+    from tlw.identify.summary import model_summary
+    reports = [identify_closed_loop([r], **options) for r in records]
+    model = hold_model([r.model for r in reports])
+    entries = [{"record": str(f), "operating_point": r.figures["operating_point"], "model": r.figures["model"],
+                "validation": r.figures["validation"], "closed_loop": r.figures["closed_loop"],
+                "warnings": r.figures["warnings"]} for f, r in zip(files, reports)]
+    figures = {"model": model_summary(model), "operating_point": model.settings["operating_point"],
+               "dead_zone": "outside", "drift_removed": "polynomial of degree 3 per record",
+               "directions": model.settings["directions"], "records": entries,
+               "closed_loop": {"method": options["method"]},
+               "warnings": [w for e in entries for w in e["warnings"]]}
+    estimation = [e for r in reports for e in r.estimation]
+    save_model(out, model, experiments=estimation, figures=figures, force=force)
+    lines = [f"{options['structure']} models of {len(reports)} closed-loop records ({options['method']}), "
+             f"extrapolated to the centred valve, written to {out}"]
+    for e in entries:
+        op, m = e["operating_point"], e["model"]
+        lines.append(f"  {e['record']}: {op['command_bias_V']:+.3g} V ({op['stroke_rate_m_per_s'] * 1e3:+.3g} mm/s): "
+                     f"resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}")
+    m = figures["model"]
+    lines.append(f"  the model at the centred valve (both directions' mean): resonance {m['resonance_rad_per_s']:.4g} "
+                 f"rad/s, damping {m['damping']:.3g}, velocity gain {m['low_frequency_velocity_gain_m_per_s_per_V']:.4g} "
+                 f"m/s per V at {m['low_frequency_rad_per_s']:.3g} rad/s")
+    return {"model": str(out), "figures": figures, "files": [str(out)], "text": "\n".join(lines)}
+
+
 def run_identify(files: Sequence[str], *, structure: str, order: str | None, validation, split: float,
                  inputs: Sequence[str], outputs: Sequence[str], integrator: bool, mapping: str | None,
                  free: str | None, params_file: str | None, out: Path, force: bool,
                  decimate: int = 1, delay_s: float | str = 0.0, feedthrough: bool = True,
-                 hold: bool = False, max_evaluations: int = 60, starts: int = 1) -> dict:
+                 hold: bool = False, max_evaluations: int = 60, starts: int = 1,
+                 closed_loop: str | None = None) -> dict:
     """``tlw identify``: fit a model to stand records, validate it and write the model file.
 
     Parameters
@@ -188,6 +258,9 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         Grey-box: residual evaluations per start and horizon stage.
     starts : int
         Grey-box: number of starts.
+    closed_loop : str or None
+        Closed-loop records (``tlw experiment --kind held``) identified by this method of
+        :mod:`tlw.identify.closed_loop` ("two-stage" or "direct"); None: open loop.
 
     Returns
     -------
@@ -198,6 +271,9 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         raise IdentificationError(f"--model: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not 0.0 < split < 1.0:
         raise IdentificationError(f"--split: expected a fraction in (0, 1), got {split}")
+    if closed_loop and structure in ("frf", "greybox"):
+        raise IdentificationError(f"--closed-loop: expected a time-domain structure (arx, oe, tf, ss), "
+                                  f"got {structure!r}")
     col_map = (ColumnMapping.from_dict(read_toml(mapping, what="column mapping", error=StandDataError))
                if mapping else None)
     to_mat = Path(out).suffix.lower() == ".mat"
@@ -240,6 +316,10 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         raise IdentificationError(f"--order: expected orders of at most {MAX_ORDER} (a hydraulic "
                                   f"axis needs a handful; larger fits do not fit in memory or "
                                   f"time), got {order}")
+    if closed_loop:
+        return _run_closed_loop(files, closed_loop, structure, order_values, split, integrator,
+                                decimate, feedthrough, out, force, hold=hold, validation=validation,
+                                mapping=mapping)
     exps = _about_drift(read_experiments(files, inputs=inputs, outputs=outputs, mapping=col_map))
     if hold:
         if validation:

@@ -307,7 +307,13 @@ def output_rate_weight(design_model: DesignModel) -> np.ndarray:
     """The LQR's weight (n+1, n+1) on the stroke's rate for a model whose states are not the
     plant's: Cv' Cv / :data:`STROKE_ONLY_RATE_M_PER_S` ^2 with Cv = C (A - I) / Ts, the model's
     one-sample stroke increment per second; zeros for a model with the plant's states (whose
-    Bryson weights hold the rate itself)."""
+    Bryson weights hold the rate itself).
+
+    Parameters
+    ----------
+    design_model : DesignModel
+        The model the LQR is designed from (augmented with the error integral).
+    """
     A, B, C, aa, _, _ = _design_arrays(design_model)
     n = A.shape[0]
     w = np.zeros((n + 1, n + 1))

@@ -34,6 +34,7 @@ DIMENSIONLESS = frozenset({
     "stroke_lookahead_samples", "delay_margin_samples", "n_runs", "n_failed", "n_computed",
     "n_reused", "n_rejected", "n_draws", "n_montecarlo", "runs", "failed_runs", "fallbacks",
     "unconstrained", "seed", "iterations", "evaluations", "n_samples", "n_states",
+    "n_starts", "nf", "fir_taps", "lines", "periods", "discard", "direction",
     # ratios, fractions, factors and normalised figures
     "setpoint_weight_b", "setpoint_weight_c", "derivative_filter_N", "integral_gain_scale",
     "command_fraction", "pressure_fraction", "forgetting", "resonance_damping", "damping",
@@ -42,6 +43,7 @@ DIMENSIONLESS = frozenset({
     "disk_margin", "gain_margin", "discharge_coefficient", "spool_damping_ratio",
     "spool_opening", "alpha", "ridge", "rtol", "relative_spread", "relative_std",
     "ti_td_ratio", "value", "fit", "residual_whiteness_p", "condition_number", "probability",
+    "stuck_fraction",
     # counts of runs by verdict
     "settled", "not_settled", "limit_cycle", "end_stop", "diverged", "command_chatter",
 })

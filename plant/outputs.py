@@ -22,8 +22,8 @@ from .params import PlantParams
 from .plots import figure_png, plot_stand_frame
 from .standdata import stand_csv_content
 
-__all__ = ["write_fig3", "write_fig56", "write_experiment", "write_sliding_experiment",
-           "write_examples", "EXAMPLE_SET", "SMALL_SIGNAL_SET"]
+__all__ = ["write_fig3", "write_fig56", "write_experiment", "write_sliding_experiment", "write_held_experiment",
+           "write_examples", "EXAMPLE_SET", "SMALL_SIGNAL_SET", "HELD_SET"]
 
 
 def _csv_text(frame) -> str:
@@ -166,6 +166,29 @@ def write_sliding_experiment(params: PlantParams, settings, csv_path: Path, *, s
             "stroke_min_m": float(stroke.min()), "stroke_max_m": float(stroke.max()), "files": files}
 
 
+def write_held_experiment(params: PlantParams, settings, csv_path: Path, *, seed: int = 0,
+                          noise: bool = True, force: bool = False, plot: bool = True) -> dict:
+    """Simulate a closed-loop experiment about a held (creeping) set point
+    (:func:`~tlw.plant.held_experiment.held_experiment` of ``params`` with ``settings``,
+    ``seed`` and ``noise``); write its stand-data CSV ``csv_path`` and, with ``plot``, a plot
+    beside it; existing files are replaced only with ``force``."""
+    from .held_experiment import held_experiment
+    csv_path, png_path = _record_paths(csv_path, plot, force)
+    duration_s = float(settings.period_s) * (int(settings.periods) + 1)   # with the run-in
+    check_samples(duration_s, params.stand.sample_rate_Hz, error=SignalError, where="--period/--periods")
+    data = held_experiment(params, settings, seed=seed, noise=noise)
+    small = data.metadata["small_signal"]
+    op, loop = small["operating_point"], small["loop"]
+    title = (f"held, Kp {loop['kp_V_per_m']:.3g} V/m, creep {loop['creep_rate_m_per_s'] * 1e3:+.1f} mm/s, "
+             f"payload {params.load.payload_kg:g} kg")
+    files = _write_record(data, csv_path, png_path, title, force)
+    stroke = data.frame["stroke_m"].to_numpy()
+    return {"signal": "held multisine", "seed": seed, "samples": int(len(data.frame)),
+            "operating_point": op, "loop": loop, "excitation": small["excitation"],
+            "stuck_fraction": small["stuck_fraction"], "stroke_min_m": float(stroke.min()),
+            "stroke_max_m": float(stroke.max()), "files": files}
+
+
 # The bundled small-signal experiments: sliding about mid-stroke, extending and retracting, at
 # 0.1 V and 0.2 V beyond the dead zone (two openings per direction give the centred valve,
 # tlw.identify.hold), at 0 and 300 kg: (direction, bias excess [V], payload [kg], period [s],
@@ -177,6 +200,18 @@ SMALL_SIGNAL_SET = [(1, 0.1, 0.0, 4.0, 3, 101), (-1, 0.1, 0.0, 4.0, 5, 102), (1,
 
 def small_signal_name(direction: int, excess_V: float, payload_kg: float) -> str:
     return f"sliding_{'extend' if direction > 0 else 'retract'}_{excess_V:g}V_payload{int(payload_kg)}kg.csv"
+
+
+# The bundled closed-loop experiments: the stand's position loop about mid-stroke with the set
+# point creeping at two rates per direction (the centred valve by extrapolation, as for the
+# sliding records), 5 mV multisine on the command, 0.25-10 Hz, 3 periods of 4 s, at 0 kg:
+# (creep rate [m/s], payload [kg], seed).
+HELD_SET = [(0.012, 0.0, 201), (0.024, 0.0, 202), (-0.010, 0.0, 203), (-0.020, 0.0, 204)]
+
+
+def held_name(creep_m_per_s: float, payload_kg: float) -> str:
+    return (f"held_{'extend' if creep_m_per_s > 0 else 'retract'}_{abs(creep_m_per_s) * 1e3:g}mm_per_s"
+            f"_payload{int(payload_kg)}kg.csv")
 
 
 # The bundled experiments: every signal at three payloads (0, 150, 300 kg at D), 10 s at 1 kHz,
@@ -197,6 +232,10 @@ def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -
     small = [out_dir / small_signal_name(d, e, m) for d, e, m, _, _, _ in SMALL_SIGNAL_SET]
     for path in small:
         check_output_path(path, force=force)
+    from .held_experiment import HeldSettings
+    held = [out_dir / held_name(c, m) for c, m, _ in HELD_SET]
+    for path in held:
+        check_output_path(path, force=force)
     files = []
     for seed, ((signal, payload), path) in enumerate(zip(EXAMPLE_SET, targets), start=1):
         summary = write_experiment(params.with_load(payload_kg=payload), signal, EXAMPLE_DURATION_S,
@@ -207,5 +246,10 @@ def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -
                                    periods=periods)
         summary = write_sliding_experiment(params.with_load(payload_kg=payload), settings, path,
                                            seed=seed, force=force, plot=False)
+        files += summary["files"]
+    for (creep, payload, seed), path in zip(HELD_SET, held):
+        summary = write_held_experiment(params.with_load(payload_kg=payload),
+                                        HeldSettings(creep_rate_m_per_s=creep), path, seed=seed,
+                                        force=force, plot=False)
         files += summary["files"]
     return files

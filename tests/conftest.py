@@ -38,7 +38,7 @@ def recipe(structure: str) -> list[str]:
 #: or long fits: marked ``slow``, so that ``pytest -m "not slow"`` (the rest, about a minute on
 #: 2 cores) is the quick check while editing; the full suite is the README's command.
 SLOW_MODULES = frozenset({
-    "test_adaptive", "test_bad_input", "test_c_export", "test_c_export_mpc", "test_design_cli",
+    "test_adaptive", "test_bad_input", "test_c_export", "test_c_export_mpc", "test_closed_loop_identification", "test_design_cli",
     "test_fastloop", "test_fmu_plant", "test_fmu_plant_me", "test_frf", "test_fuzzy", "test_greybox",
     "test_greybox_cli", "test_hold_model", "test_identified_designs", "test_kalman", "test_mpc",
     "test_notebooks", "test_oe", "test_packaging", "test_pid", "test_report_cli",
