@@ -271,9 +271,9 @@ def run_identify(files: Sequence[str], *, structure: str, order: str | None, val
         raise IdentificationError(f"--model: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not 0.0 < split < 1.0:
         raise IdentificationError(f"--split: expected a fraction in (0, 1), got {split}")
-    if closed_loop and structure in ("frf", "greybox"):
-        raise IdentificationError(f"--closed-loop: expected a time-domain structure (arx, oe, tf, ss), "
-                                  f"got {structure!r}")
+    if closed_loop and structure == "greybox":
+        raise IdentificationError("--closed-loop: expected a linear structure (arx, oe, tf, ss, frf), "
+                                  "got 'greybox'")
     col_map = (ColumnMapping.from_dict(read_toml(mapping, what="column mapping", error=StandDataError))
                if mapping else None)
     to_mat = Path(out).suffix.lower() == ".mat"

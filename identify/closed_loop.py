@@ -46,6 +46,7 @@ keeps the input name ``command_V`` so that it designs like any other model file.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence
 
 import numpy as np
@@ -57,10 +58,15 @@ from .preprocess import decimate as _decimate
 from .summary import remove_drift
 from .workflow import IdentificationReport, identify_experiments
 
-__all__ = ["METHODS", "is_held", "plant_input", "stage_one", "identify_closed_loop"]
+__all__ = ["METHODS", "STRUCTURES", "is_held", "plant_input", "stage_one", "identify_closed_loop"]
 
 #: The closed-loop methods: two-stage (the default), direct (biased under feedback, to compare).
 METHODS = ("two-stage", "direct")
+#: The open-loop structures of stage 2. The FRF is estimated over whole periods at the
+#: excitation's lines (H1): stage 1's input is noise-free, so H1 is unbiased under feedback.
+STRUCTURES = ("arx", "oe", "tf", "ss", "frf")
+#: The largest stage-1 FIR (one period at the fitted rate): its least squares costs n taps^2.
+MAX_FIR_TAPS = 1000
 #: Polynomial drift removed from each record (the creeping set point's ramp), as for sliding.
 DRIFT_DEGREE = 3
 
@@ -137,6 +143,15 @@ def stage_one(excitation: np.ndarray, u: np.ndarray, period_samples: int,
     return fitted, {"fir_taps": taps, "explained_input_variance_percent": float(explained)}
 
 
+def _excited_lines_Hz(data: StandData) -> np.ndarray:
+    """The multisine's lines [Hz]: every harmonic of 1 / period in its band (the held
+    experiment's linear grid, :mod:`tlw.plant.held_experiment`)."""
+    exc = data.metadata["small_signal"]["excitation"]
+    period = float(exc["period_s"])
+    k = np.arange(math.ceil(exc["f_min_Hz"] * period - 1e-9), math.floor(exc["f_max_Hz"] * period + 1e-9) + 1)
+    return k[k >= 1] / period
+
+
 def _experiment(data: StandData, u: np.ndarray, name: str) -> Experiment:
     """The record's plant-input -> stroke experiment, about its own drift. The metadata keeps
     the operating point and the excitation, not the plant's parameters (the dead-zone check
@@ -163,9 +178,8 @@ def identify_closed_loop(records: Sequence[StandData], *, structure: str,
     """
     if method not in METHODS:
         raise IdentificationError(f"method: expected one of {list(METHODS)}, got {method!r}")
-    if structure not in ("arx", "oe", "tf", "ss"):
-        raise IdentificationError(f"--closed-loop: expected a time-domain structure (arx, oe, tf, ss), "
-                                  f"got {structure!r}")
+    if structure not in STRUCTURES:
+        raise IdentificationError(f"--closed-loop: expected one of {list(STRUCTURES)}, got {structure!r}")
     if not records:
         raise IdentificationError("records: expected at least one closed-loop record")
     if int(decimate) != decimate or decimate < 1:
@@ -177,6 +191,10 @@ def identify_closed_loop(records: Sequence[StandData], *, structure: str,
         name = data.source or "record"
         u = plant_input(data)
         period = data.metadata["small_signal"]["excitation"]["period_s"] * data.sample_rate_Hz / q
+        if round(period) > MAX_FIR_TAPS and n_taps is None:
+            raise IdentificationError(f"{name}: one period of the excitation is {round(period)} samples "
+                                      f"at the fitted rate, more FIR taps than {MAX_FIR_TAPS}; "
+                                      f"decimate (--decimate {math.ceil(round(period) / 400)} or more)")
         if abs(period - round(period)) > 1e-6:
             raise IdentificationError(f"{name}: the excitation's period is not a whole number of samples "
                                       f"after decimating by {q}")
@@ -193,11 +211,17 @@ def identify_closed_loop(records: Sequence[StandData], *, structure: str,
         exp = exp.replace(u=u_fit[:, None], y=y_d[:, None], dt_s=exp.dt_s * q,
                           metadata={**exp.metadata, "sample_rate_Hz": 1.0 / (exp.dt_s * q)})
         exp = remove_drift(exp, DRIFT_DEGREE)
-        est, val = exp.split(split)
+        # An FRF needs whole periods: it is fitted and validated on the whole record.
+        est, val = (exp, exp) if structure == "frf" else exp.split(split)
         estimation.append(est)
         validation.append(val)
+    lines = _excited_lines_Hz(records[0]) if structure == "frf" else None
+    if structure == "frf" and len(estimation) > 1:
+        raise IdentificationError("--closed-loop --model frf: expected one record per fit "
+                                  "(with --hold, one fit per record)")
     report = identify_experiments(estimation, validation, structure=structure, order=order,
-                                  integrator=integrator, decimate=1, feedthrough=feedthrough)
+                                  integrator=integrator, decimate=1, feedthrough=feedthrough,
+                                  frf_lines_Hz=lines)
     dz = _dead_zone_V(records[0])
     settings = {**report.model.settings, "decimate": q, "dead_zone": "outside", "dead_zone_V": dz,
                 "closed_loop": {"method": method, "stage_one": stages}}

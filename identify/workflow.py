@@ -123,12 +123,13 @@ def _linear_estimator(structure: str, order: tuple[int, ...], integrator: bool,
     raise IdentificationError(f"model: {structure!r} is not a time-domain linear structure")
 
 
-def _fit_frf(est: Sequence[Experiment], order: tuple[int, ...], integrator: bool, delay_s: float = 0.0):
+def _fit_frf(est: Sequence[Experiment], order: tuple[int, ...], integrator: bool, delay_s: float = 0.0,
+             lines_Hz=None):
     import dataclasses
 
     from .frf import estimate_frf
     from .frf_fit import FRFFit
-    frf = estimate_frf(est[0])
+    frf = estimate_frf(est[0], frequencies_Hz=lines_Hz)
     if delay_s > 0:
         # A known delay is taken out of the response (H e^{+j w tau}) and kept beside the
         # rational fit, exactly: the model is the fit times e^{-s tau}.
@@ -149,14 +150,17 @@ def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[
                          structure: str, order: tuple[int, ...] | None = None,
                          integrator: bool = False, remove_means: bool = True,
                          decimate: int = 1, horizons: tuple[int, ...] = (1, 10),
-                         delay_s: float = 0.0, feedthrough: bool = True) -> IdentificationReport:
+                         delay_s: float = 0.0, feedthrough: bool = True,
+                         frf_lines_Hz=None) -> IdentificationReport:
     """Fit a linear structure on the estimation experiments and validate it.
 
     ``decimate`` > 1 low-passes (zero phase) and keeps every n-th sample first: the stand's
     1 kHz is far above the hydraulic modes (4 Hz), and least squares at 1 kHz weights the
     high frequencies where the plant has no gain (measured on the bundled PRBS data: ARX(4,4,1)
     55 % fit at 1 kHz, 87 % at 100 Hz). ``delay_s``: a known input delay of the tf and frf
-    fits [s]; ``feedthrough``: whether a subspace model has a D term. ``validation``: the
+    fits [s]; ``feedthrough``: whether a subspace model has a D term; ``frf_lines_Hz``: the
+    excited lines the FRF is estimated at [Hz] (default: from the record's excitation
+    metadata, else Welch's method). ``validation``: the
     experiments validated on; ``structure`` and ``order``: the model structure and its orders
     (default :func:`parse_order`'s); ``integrator``: fit with an integrator in the model;
     ``remove_means``: fit about the data's mean; ``horizons``: the k-step predictions
@@ -186,7 +190,8 @@ def identify_experiments(estimation: Sequence[Experiment], validation: Sequence[
     if delay_s > 0 and structure not in ("tf", "frf"):
         raise IdentificationError(f"delay: the {structure} structure carries its delay in its orders "
                                   f"(e.g. ARX and OE's nk); --delay goes with tf and frf")
-    fit_options = {"delay_s": float(delay_s), "feedthrough": bool(feedthrough), "delay_note": delay_note}
+    fit_options = {"delay_s": float(delay_s), "feedthrough": bool(feedthrough), "delay_note": delay_note,
+                   "frf_lines_Hz": frf_lines_Hz}
     if decimate > 1:
         estimation = [_decimate(e, int(decimate)) for e in estimation]
         validation = [_decimate(e, int(decimate)) for e in validation]
@@ -257,11 +262,12 @@ def _estimated_delay(exp: Experiment) -> tuple[float, dict]:
 
 
 def _fit_and_validate(est, val, structure, order, integrator, decimate, horizons, off_u, off_y,
-                      raw_estimation, drift, delay_s=0.0, feedthrough=True, delay_note=None):
+                      raw_estimation, drift, delay_s=0.0, feedthrough=True, delay_note=None,
+                      frf_lines_Hz=None):
     from .summary import data_warnings, model_summary, raw_inputs
     from .validation import compare, residual_analysis
     if structure == "frf":
-        model = _fit_frf(est, order, integrator, delay_s)
+        model = _fit_frf(est, order, integrator, delay_s, frf_lines_Hz)
     else:
         model = _linear_estimator(structure, order, integrator, delay_s, feedthrough).fit(
             est if len(est) > 1 else est[0]).model_

@@ -25,7 +25,7 @@ from test_small_signal import _truth, assert_recovers_the_operating_point
 DATA = Path(__file__).resolve().parents[1] / "data"
 # structure -> (order, options) of the small-signal recipes (identified_designs.STRUCTURES)
 RECIPES = {"oe": ((3, 4, 1), {}), "arx": ((4, 4, 1), {}), "tf": ((3, 1), {"integrator": True}),
-           "ss": ((4,), {"feedthrough": False})}
+           "ss": ((4,), {"feedthrough": False}), "frf": ((3, 0), {"integrator": True})}
 
 
 @pytest.fixture(scope="module")
@@ -156,18 +156,20 @@ def test_cli_held_experiment_then_closed_loop_identification(cli, tmp_path):
 # ARX, tf and ss pass too (measured: resonance -0.0 / +0.4 / +0.0 %, damping +1.8 / -0.3 /
 # -1.5 %, gain -4.2 / -4.2 / -4.6 %) but take 5-20 s of fits each; the record-by-record test
 # above covers them. OE is the farthest in damping and gain.
-@pytest.mark.parametrize("structure", ["oe"])
+@pytest.mark.parametrize("structure", ["oe", "frf"])
 def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, structure):
     files = sorted(DATA.glob("held_*_payload0kg.csv"))
     assert len(files) == 4
+    # Stage 1's FIR spans one period at the fitted rate: the FRF's recipe (1 kHz) decimated too.
+    options = recipe(structure) + (["--decimate", "10"] if structure == "frf" else [])
     code, out, err = cli("identify", *files, "--closed-loop", "--hold", "--model", structure,
-                         *recipe(structure), "--out", tmp_path / "hold.json", "--json")
+                         *options, "--out", tmp_path / "hold.json", "--json")
     assert code == 0, err
     figures = json.loads(out)["figures"]
     m, truth = figures["model"], _holding_truth(0)
     # What test_hold_model.py compares the sliding records' extrapolation against, with the
     # bands of a model to design from: resonance 5 %, damping 30 %, gain 10 % (measured:
-    # OE +0.0 %, -8.7 %, -9.4 %).
+    # OE +0.0 %, -8.7 %, -9.4 %; FRF at 100 Hz +0.4 %, +14 %, -3.8 %).
     assert m["resonance_rad_per_s"] == pytest.approx(truth["resonance_rad_per_s"], rel=0.05)
     assert m["damping"] == pytest.approx(truth["damping"], rel=0.30)
     w = m["low_frequency_rad_per_s"]

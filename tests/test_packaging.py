@@ -44,7 +44,7 @@ def test_wheel_installs_and_runs(wheel, tmp_path):
     script = target / "bin" / "tlw"
     assert "usage: tlw" in _run([sys.executable, script, "--help"], env=env, cwd=tmp_path)
     out = _run([sys.executable, script, "kinematics", "--stroke", "2.0", "--json"], env=env, cwd=tmp_path)
-    assert json.loads(out)["r_D"] > 0          # paper.toml shipped as package data
+    assert json.loads(out)["r_D_m"] > 0          # paper.toml shipped as package data
 
 
 def _readme_snippets() -> list[str]:
@@ -99,7 +99,7 @@ def test_the_two_set_up_commands_work_in_either_order(wheel, tmp_path):
         assert cache.startswith(str(tmp_path / "cache")), cache
         out = _run([python, "-m", "tlw.cli", "kinematics", "--stroke", "2.0", "--json"], env=env,
                    cwd=tmp_path)
-        assert json.loads(out)["r_D"] > 0
+        assert json.loads(out)["r_D_m"] > 0
         assert not list(purelib.glob("tlw/**/*.nb[ic]")), "compiled cache inside the package"
 
     def uninstall():
