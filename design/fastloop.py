@@ -55,7 +55,7 @@ from tlw.design.fastlaws import (python_clip, db_step, dead_zone_inverse, fz_ste
                                  sf_arrays, sf_operating_point, sf_write_back)
 from tlw.design.fuzzy import FuzzyPD
 from tlw.design.mpc import MPC
-from tlw.design.mpc_qp import STROKE_UNIT_M, solve_dual_active_set
+from tlw.design.mpc_qp import STROKE_UNIT_M, qp_data, solve_dual_active_set
 from tlw.design.pid import PID
 from tlw.design.sequence import SequenceController
 from tlw.design.statefb import StateFeedback
@@ -103,11 +103,12 @@ _MPC_FALLBACK = ("", "shifted plan", "clipped LQ")
 
 @njit(cache=True)
 def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
-    n, nz, nh, n_rows, n_y = ip[0], ip[1], ip[2], ip[3], ip[4]
+    n, nz, nh = ip[0], ip[1], ip[2]                 # ip[3], ip[4]: rows, stroke rows (qp_data's)
     rate, stroke, k_out, integral, dist, shortcut, max_iter, profile = (
         ip[5], ip[6], ip[7], ip[8], ip[9], ip[10], ip[11], ip[12])
-    cd, ts, ilim, rlim, s_lo, s_hi, vmax, amax, unit = (fp[0], fp[1], fp[2], fp[3], fp[4],
-                                                        fp[5], fp[6], fp[7], fp[10])
+    # fp[10], the stroke's unit in the QP, is mpc_qp.STROKE_UNIT_M, which qp_data uses.
+    cd, ts, ilim, rlim, s_lo, s_hi, vmax, amax = (fp[0], fp[1], fp[2], fp[3], fp[4], fp[5],
+                                                  fp[6], fp[7])
     kfull_t, a_ut, f2, phi_yt, p_inv, normals, hn, gram, am, qp_work = mats
     (c, b, bd, gain, m_r, m_d, k_lq, scale, lb, ub, q, x_out, plan, z0, du, ax, free,
      xn, qp_state) = vecs
@@ -158,56 +159,20 @@ def _mpc_step(fp, ip, cs, mats, vecs, ref, y):
     z0[n] = cs[c_up] - us
     if integral != 0:
         z0[n + 1] = cs[c_xi]
-    # 3. QP: bounds, the unconstrained minimiser if feasible, else the dual active set
-    for i in range(nh):
-        lb[i] = -ilim - us
-        ub[i] = ilim - us
-    if rate != 0:
-        up = cs[c_up] - us
-        lb[nh] = up - rlim
-        ub[nh] = up + rlim
-    if stroke != 0:
-        for j in range(n_y):
-            free[j] = 0.0
-        for i in range(nz):
-            zi = z0[i]
-            for j in range(n_y):
-                free[j] += phi_yt[i, j] * zi
-        for j in range(n_y):
-            free[j] = (r + free[j]) / unit
-        for j in range(n_y):
-            lb[k_out + j] = lo / unit - free[j]
-            ub[k_out + n_y + j] = hi / unit - free[j]
+    # 3. QP: the bounds and, with the shortcut, the unconstrained minimiser if it meets every
+    #    row (mpc_qp.qp_data, the online path's own loops), else the dual active set
+    limits = np.empty(3)
+    limits[0] = ilim
+    limits[1] = rlim if rate != 0 else 0.0
+    limits[2] = 1.0 if stroke != 0 else 0.0
     status = -1
-    if shortcut != 0:
-        for j in range(nh):
-            du[j] = 0.0
-        for i in range(nz):
-            zi = z0[i]
-            for j in range(nh):
-                du[j] += kfull_t[i, j] * zi
-        for j in range(n_rows):
-            ax[j] = 0.0
+    if qp_data(z0, us, r, lo, hi, cs[c_up], shortcut != 0, limits, k_out, phi_yt, kfull_t, a_ut,
+               f2, lb, ub, q, du, ax, free):
+        status = 0
+        qp_state[0] = 0              # no active row: the next solve starts cold
         for i in range(nh):
-            dui = du[i]
-            for j in range(n_rows):
-                ax[j] += a_ut[i, j] * dui
-        feasible = True
-        for j in range(n_rows):
-            if not (ax[j] >= lb[j] and ax[j] <= ub[j]):
-                feasible = False
-                break
-        if feasible:
-            status = 0
-            qp_state[0] = 0              # no active row: the next solve starts cold
-            for i in range(nh):
-                plan[i] = du[i] + us
+            plan[i] = du[i] + us
     if status < 0:
-        for j in range(nh):
-            acc = 0.0
-            for i in range(nz):
-                acc += f2[j, i] * z0[i]
-            q[j] = acc
         code = solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lb, ub, max_iter, x_out,
                                      qp_work, qp_state)
         if code == 0:
