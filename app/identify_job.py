@@ -22,6 +22,13 @@ __all__ = ["run_identify", "MAX_ORDER"]
 MAX_ORDER = 100
 
 
+
+def _record_line(entry: dict) -> str:
+    """One sliding or held record of a centred-valve fit: its bias, speed and the model's mode."""
+    op, m = entry["operating_point"], entry["model"]
+    return (f"  {entry['record']}: {op['command_bias_V']:+.3g} V ({op['stroke_rate_m_per_s'] * 1e3:+.3g} mm/s): "
+            f"resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}")
+
 def _model_lines(figures: dict, settings: dict | None) -> list[str]:
     """The fitted model as an engineer reads it: structure and order, operating point,
     resonance and damping, gain, delay, poles."""
@@ -127,10 +134,7 @@ def _run_hold(exps, structure, order_values, split, integrator, decimate, delay_
         save_model(out, model, experiments=estimation, figures=figures, force=force)
     lines = [f"{structure} models of {len(models)} sliding records, extrapolated to the centred valve, "
              f"written to {out}"]
-    for r in records:
-        op, m = r["operating_point"], r["model"]
-        lines.append(f"  {r['record']}: {op['command_bias_V']:+.3g} V ({op['stroke_rate_m_per_s'] * 1e3:+.3g} mm/s): "
-                     f"resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}")
+    lines += [_record_line(r) for r in records]
     for name, d in model.settings["directions"].items():
         lines.append(f"  {name}, at the centred valve: resonance {d['resonance_rad_per_s']:.4g} rad/s, damping "
                      f"{d['damping']:.3g}, velocity gain {d['velocity_gain_m_per_s_per_V']:.4g} m/s per V")
@@ -201,10 +205,7 @@ def _closed_loop_hold(records, files, options: dict, out: Path, force: bool) -> 
     save_model(out, model, experiments=estimation, figures=figures, force=force)
     lines = [f"{options['structure']} models of {len(reports)} closed-loop records ({options['method']}), "
              f"extrapolated to the centred valve, written to {out}"]
-    for e in entries:
-        op, m = e["operating_point"], e["model"]
-        lines.append(f"  {e['record']}: {op['command_bias_V']:+.3g} V ({op['stroke_rate_m_per_s'] * 1e3:+.3g} mm/s): "
-                     f"resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}")
+    lines += [_record_line(e) for e in entries]
     m = figures["model"]
     lines.append(f"  the model at the centred valve (both directions' mean): resonance {m['resonance_rad_per_s']:.4g} "
                  f"rad/s, damping {m['damping']:.3g}, velocity gain {m['low_frequency_velocity_gain_m_per_s_per_V']:.4g} "
