@@ -22,12 +22,12 @@ __all__ = ["run_identify", "MAX_ORDER"]
 MAX_ORDER = 100
 
 
-
 def _record_line(entry: dict) -> str:
     """One sliding or held record of a centred-valve fit: its bias, speed and the model's mode."""
     op, m = entry["operating_point"], entry["model"]
     return (f"  {entry['record']}: {op['command_bias_V']:+.3g} V ({op['stroke_rate_m_per_s'] * 1e3:+.3g} mm/s): "
             f"resonance {m['resonance_rad_per_s']:.4g} rad/s, damping {m['damping']:.3g}")
+
 
 def _model_lines(figures: dict, settings: dict | None) -> list[str]:
     """The fitted model as an engineer reads it: structure and order, operating point,
