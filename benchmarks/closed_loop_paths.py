@@ -7,7 +7,7 @@ seed 3, encoder and ADC quantisation) on the nonlinear plant through
 CPU time (``time.process_time``, the whole call) of ``--repeat`` runs after one warm-up run of
 each path (the first compiled call compiles or loads the cache), the paths taking turns;
 median, min and max. The
-floor is the plant alone: the compiled loop's plant step (``_step_into``, allocation-free)
+floor is the plant alone: the compiled loop's plant step (``step_into``, allocation-free)
 driven by the run's commands in a compiled loop, and beside it the allocating ``_step_one``
 it replaced (the same bits). Also the largest command and stroke differences between the
 paths. A controller without a compiled law (the catalogue's "adaptive") gets the Python path
@@ -32,7 +32,7 @@ from tlw.design.catalogue import build_controller
 from tlw.design.fastloop import run_closed_loop_compiled, supports
 from tlw.design.plant_model import design_model_from_plant
 from tlw.design.runner import Scenario, run_closed_loop
-from tlw.plant.integrate import METHODS, STATE_SCALE, _step_into, _step_one
+from tlw.plant.integrate import METHODS, STATE_SCALE, step_into, _step_one
 from tlw.plant.layout import N_STATES, pack
 from tlw.plant.params import load_params
 
@@ -59,7 +59,7 @@ def _plant_only(y0, u, dt, p, rtol, a, b, e, expo, scale):
     tmp = np.empty(N_STATES)
     y = y0.copy()
     for k in range(u.size - 1):
-        _step_into(y, u[k], dt, p, rtol, a, b, e, expo, scale, out, k_buf, tmp)
+        step_into(y, u[k], dt, p, rtol, a, b, e, expo, scale, out, k_buf, tmp)
         y[:] = out[1]
     return y
 

@@ -5,7 +5,7 @@
 law is a fixed recursion on arrays, :func:`run_closed_loop_compiled` runs the same loop --
 the same measurement chain (noise streams, encoder and ADC quantisation), the same command
 clipping and DAC rounding, the same force step and the same plant step
-(:func:`tlw.plant.integrate._step_into`, the allocation-free kernel behind ``make_stepper``)
+(:func:`tlw.plant.integrate.step_into`, the allocation-free kernel behind ``make_stepper``)
 -- with the controller's law as a compiled kernel parameterised by arrays read from the
 controller object (:mod:`tlw.design.fastlaws`). The result equals the Python path's to
 rounding (the kernels evaluate the same expressions in the same order; only the summation

@@ -316,7 +316,10 @@ def _stop_workers(pool: ProcessPoolExecutor, directories) -> None:
             proc.join(5)
         except (OSError, ValueError, AttributeError):
             pass
-    pool.shutdown(wait=False, cancel_futures=True)
+    # Wait for the pool's own thread: with the workers dead it marks the pool broken and ends
+    # at once; left running (wait=False) it may touch the closed pipes as the interpreter
+    # exits (CPython gh-132969).
+    pool.shutdown(wait=True, cancel_futures=True)
     pids = frozenset(p.pid for p in processes if p.pid is not None)
     for directory in directories:
         remove_stale_temporaries(directory, include_alive=pids)
