@@ -196,13 +196,20 @@ def plot_sensitivities(verification: PlantVerification) -> Figure:
     return fig
 
 
+#: Subplot margins of :func:`plot_loop_views` (figure fractions, 13 x 9 in).
+LOOP_VIEWS_MARGINS = {"left": 0.06, "right": 0.985, "bottom": 0.06, "top": 0.93,
+                      "wspace": 0.18, "hspace": 0.45}
+
+
 def plot_loop_views(verification: PlantVerification) -> Figure:
     """Bode of L (left column), Nyquist (top right), |S| and |T| (bottom right, two axes) of
     ``verification``."""
     v = _check(verification)
     data = _responses(v)
-    fig = Figure(figsize=(13.0, 9.0), layout="constrained")
-    grid = fig.add_gridspec(4, 2)
+    # Fixed margins (the labels of this figure are fixed): constrained layout would measure
+    # every tick label of five axes first, nearly half of the figure's 3 s of rendering.
+    fig = Figure(figsize=(13.0, 9.0))
+    grid = fig.add_gridspec(4, 2, **LOOP_VIEWS_MARGINS)
     ax_mag = fig.add_subplot(grid[0:2, 0])
     ax_ph = fig.add_subplot(grid[2:4, 0], sharex=ax_mag)
     ax_ny = fig.add_subplot(grid[0:2, 1])

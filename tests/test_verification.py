@@ -13,6 +13,7 @@ from collections import OrderedDict
 import control
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from tlw.design.base import MEASURED, Controller, DeadZoneCompensation, DesignError
@@ -285,6 +286,15 @@ def test_plots_render_with_named_axes(pi_verification):
     for plot in (plot_loop_bode, plot_nyquist, plot_sensitivities):
         assert isinstance(plot(v), Figure)
     fig.canvas.draw()     # renders (Agg) without error
+    # Its margins are fixed: every panel with its tick and axis labels inside the figure, and
+    # no two panels' labelled boxes overlapping.
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    for box in boxes:
+        assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= fig.bbox.x1 and box.y1 <= fig.bbox.y1
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not a.overlaps(b)
 
 
 # ------------------------------------------------------------------ batched evaluation
