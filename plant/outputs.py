@@ -204,9 +204,10 @@ def small_signal_name(direction: int, excess_V: float, payload_kg: float) -> str
 
 # The bundled closed-loop experiments: the stand's position loop about mid-stroke with the set
 # point creeping at two rates per direction (the centred valve by extrapolation, as for the
-# sliding records), 5 mV multisine on the command, 0.25-10 Hz, 3 periods of 4 s, at 0 kg:
-# (creep rate [m/s], payload [kg], seed).
-HELD_SET = [(0.012, 0.0, 201), (0.024, 0.0, 202), (-0.010, 0.0, 203), (-0.020, 0.0, 204)]
+# sliding records), 5 mV multisine on the command, 0.25-10 Hz, 3 periods of 4 s, at 0 and
+# 300 kg: (creep rate [m/s], payload [kg], seed).
+HELD_SET = [(0.012, 0.0, 201), (0.024, 0.0, 202), (-0.010, 0.0, 203), (-0.020, 0.0, 204),
+            (0.012, 300.0, 205), (0.024, 300.0, 206), (-0.010, 300.0, 207), (-0.020, 300.0, 208)]
 
 
 def held_name(creep_m_per_s: float, payload_kg: float) -> str:

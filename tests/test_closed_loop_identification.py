@@ -156,9 +156,13 @@ def test_cli_held_experiment_then_closed_loop_identification(cli, tmp_path):
 # ARX, tf and ss pass too (measured: resonance -0.0 / +0.4 / +0.0 %, damping +1.8 / -0.3 /
 # -1.5 %, gain -4.2 / -4.2 / -4.6 %) but take 5-20 s of fits each; the record-by-record test
 # above covers them. OE is the farthest in damping and gain.
-@pytest.mark.parametrize("structure", ["oe", "frf"])
-def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, structure):
-    files = sorted(DATA.glob("held_*_payload0kg.csv"))
+# At 300 kg (measured, resonance / damping / gain): ARX +0.1 / +22.7 / -2.7 %, tf +0.5 / +17.3 /
+# +1.6 %, ss +0.1 / +16.6 / -2.2 %, FRF -0.2 / +8.7 / +2.2 %; OE +0.2 / +36.6 / +5.4 %, outside
+# the damping band: its records' own models are within 11 % of their operating points (below),
+# and the extrapolation to the centred valve spreads that over the whole opening range.
+@pytest.mark.parametrize("structure, payload", [("oe", 0), ("frf", 0), ("ss", 300)])
+def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, structure, payload):
+    files = sorted(DATA.glob(f"held_*_payload{payload}kg.csv"))
     assert len(files) == 4
     # Stage 1's FIR spans one period at the fitted rate: the FRF's recipe (1 kHz) decimated too.
     options = recipe(structure) + (["--decimate", "10"] if structure == "frf" else [])
@@ -166,7 +170,7 @@ def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, s
                          *options, "--out", tmp_path / "hold.json", "--json")
     assert code == 0, err
     figures = json.loads(out)["figures"]
-    m, truth = figures["model"], _holding_truth(0)
+    m, truth = figures["model"], _holding_truth(payload)
     # What test_hold_model.py compares the sliding records' extrapolation against, with the
     # bands of a model to design from: resonance 5 %, damping 30 %, gain 10 % (measured:
     # OE +0.0 %, -8.7 %, -9.4 %; FRF at 100 Hz +0.4 %, +14 %, -3.8 %).
@@ -176,3 +180,18 @@ def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, s
     assert m["low_frequency_gain_m_per_V"] == pytest.approx(
         truth["low_frequency_gain_m_per_V"] * truth["low_frequency_rad_per_s"] / w, rel=0.10)
     assert figures["closed_loop"]["method"] == "two-stage" and figures["dead_zone"] == "outside"
+
+
+@pytest.mark.parametrize("name", ["held_extend_12mm_per_s_payload300kg",
+                                  "held_retract_20mm_per_s_payload300kg"])
+def test_oe_of_a_bundled_300kg_record_at_its_operating_point(name):
+    # Each record's own OE model against the plant linearised where the record was taken: the
+    # bands of a model to design from (measured: resonance -0.3 / +0.6 %, damping +10.8 /
+    # -11.3 %, the farthest two of the four records).
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = identify_closed_loop([read_stand_csv(DATA / f"{name}.csv")], structure="oe",
+                                      order=(3, 4, 1), decimate=10)
+    m, op = report.figures["model"], report.figures["operating_point"]
+    assert op["payload_kg"] == 300.0
+    assert_recovers_the_operating_point(m, op)
