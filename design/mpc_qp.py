@@ -747,18 +747,21 @@ def solve_dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_
     included). Returns 0 (solved), 1 (infeasible) or 2 (iteration limit); the solution in
     ``x_out``.
     """
+    # The cold start's n_warm is an int64 zero, not the literal 0, which numba would compile
+    # as a second variant of the whole solver.
+    cold = np.int64(0)
     if work is None or state is None:
         m2, nv = gram.shape[0], p_inv.shape[0]
         return _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter,
                                 x_out, np.zeros((nv + 8, max(nv + 1, m2))),
-                                np.zeros(nv + 4 + 2 * m2, np.int64), 0)
+                                np.zeros(nv + 4 + 2 * m2, np.int64), cold)
     n_warm = state[0]
     code = _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter, x_out,
                             work, state, n_warm)
     if code != 0 and n_warm > 0:
         it = state[1]
         code = _dual_active_set(p_inv, normals, hn, gram, scale, q, lower, upper, max_iter,
-                                x_out, work, state, 0)
+                                x_out, work, state, cold)
         state[1] += it
     if code != 0:
         state[0] = 0

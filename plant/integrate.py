@@ -26,7 +26,7 @@ from .compiled import announce_first_build
 from .layout import N_STATES
 from .model import rhs
 
-__all__ = ["integrate", "integrate_batch", "make_stepper", "METHODS", "STATUS_OK",
+__all__ = ["integrate", "integrate_batch", "make_stepper", "kernel_array", "METHODS", "STATUS_OK",
            "STATUS_STEP_TOO_SMALL"]
 
 STATUS_OK = 0
@@ -147,6 +147,14 @@ def _integrate_one(y0, u, dt, p, rtol, a, b, e, expo, span, scale, out):
     return STATUS_OK, accepted, rejected
 
 
+def kernel_array(a) -> np.ndarray:
+    """``a`` as a writable, C-contiguous float array, copied only when it is not one: numba
+    compiles a kernel again for every new argument type, and a read-only array (the
+    workbench's results are) is one; its compilation costs seconds, the copy microseconds."""
+    a = np.asarray(a, dtype=float)
+    return a if a.flags.writeable and a.flags.c_contiguous else np.array(a, order="C")
+
+
 def _method(name: str):
     try:
         return METHODS[name]
@@ -164,8 +172,8 @@ def integrate(y0, u, dt, p, rtol, method="bs23"):
     a, b, e, expo, span = _method(method)
     announce_first_build(_integrate_one, "the plant", 20)
     out = np.empty((len(u), N_STATES))
-    status, acc, rej = _integrate_one(np.asarray(y0, float), np.asarray(u, float), float(dt),
-                                      np.asarray(p, float), float(rtol), a, b, e, expo, span,
+    status, acc, rej = _integrate_one(kernel_array(y0), kernel_array(u), float(dt),
+                                      kernel_array(p), float(rtol), a, b, e, expo, span,
                                       STATE_SCALE, out)
     return out, status, acc, rej
 
@@ -189,8 +197,8 @@ def integrate_batch(y0s, us, dt, ps, rtol, method="bs23"):
     """
     a, b, e, expo, span = _method(method)
     announce_first_build(_batch, "the plant's parallel batch", 25)
-    return _batch(np.ascontiguousarray(y0s, float), np.ascontiguousarray(us, float), float(dt),
-                  np.ascontiguousarray(ps, float), float(rtol), a, b, e, expo, span, STATE_SCALE)
+    return _batch(kernel_array(y0s), kernel_array(us), float(dt), kernel_array(ps), float(rtol),
+                  a, b, e, expo, span, STATE_SCALE)
 
 
 @njit(cache=True)
@@ -265,7 +273,7 @@ def make_stepper(method="bs23"):
     tmp = np.empty(N_STATES)
 
     def step(y, u, dt, p, rtol):
-        status = step_into(np.asarray(y, float), float(u), float(dt), p, float(rtol), a, b, e,
-                            expo, STATE_SCALE, out, k, tmp)
+        status = step_into(kernel_array(y), float(u), float(dt), kernel_array(p), float(rtol),
+                           a, b, e, expo, STATE_SCALE, out, k, tmp)
         return out[1].copy(), status
     return step

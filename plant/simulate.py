@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import ParameterError
-from .integrate import METHODS, STATUS_OK, integrate, integrate_batch
+from .integrate import METHODS, STATUS_OK, integrate, integrate_batch, kernel_array
 from .kinematics import KinematicState, solve_kinematics
 from .layout import N_STATES, pack
 from .model import OUTPUT_NAMES, along_trajectory
@@ -64,7 +64,8 @@ class SimulationResult:
 
     @cached_property
     def _along(self) -> tuple[np.ndarray, np.ndarray]:
-        dys, outs = along_trajectory(np.asarray(self.states), np.asarray(self.command_V), pack(self.params))
+        dys, outs = along_trajectory(kernel_array(self.states), kernel_array(self.command_V),
+                                     pack(self.params))
         return _readonly(dys), _readonly(outs)
 
     @property
