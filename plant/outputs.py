@@ -204,10 +204,14 @@ def small_signal_name(direction: int, excess_V: float, payload_kg: float) -> str
 
 # The bundled closed-loop experiments: the stand's position loop about mid-stroke with the set
 # point creeping at two rates per direction (the centred valve by extrapolation, as for the
-# sliding records), 5 mV multisine on the command, 0.25-10 Hz, 3 periods of 4 s, at 0 and
-# 300 kg: (creep rate [m/s], payload [kg], seed).
-HELD_SET = [(0.012, 0.0, 201), (0.024, 0.0, 202), (-0.010, 0.0, 203), (-0.020, 0.0, 204),
-            (0.012, 300.0, 205), (0.024, 300.0, 206), (-0.010, 300.0, 207), (-0.020, 300.0, 208)]
+# sliding records), a multisine on the command, 0.25-10 Hz, 3 periods of 4 s, at 0 and 300 kg:
+# (creep rate [m/s], payload [kg], multisine peak [V], seed). 5 mV, except 10 mV on the
+# retracting records at 300 kg: there 5 mV, about one step of the 12-bit DAC (4.9 mV), read the
+# gain of the 20 mm/s record 17 % low (tf, two seeds; 10 mV: +2.9 %, 20 mV: -1.9 %; measured),
+# and the extending ones at 300 kg stall at 10 mV (the rate falls below a quarter of the creep).
+HELD_SET = [(0.012, 0.0, 0.005, 201), (0.024, 0.0, 0.005, 202), (-0.010, 0.0, 0.005, 203),
+            (-0.020, 0.0, 0.005, 204), (0.012, 300.0, 0.005, 205), (0.024, 300.0, 0.005, 206),
+            (-0.010, 300.0, 0.01, 207), (-0.020, 300.0, 0.01, 208)]
 
 
 def held_name(creep_m_per_s: float, payload_kg: float) -> str:
@@ -234,7 +238,7 @@ def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -
     for path in small:
         check_output_path(path, force=force)
     from .held_experiment import HeldSettings
-    held = [out_dir / held_name(c, m) for c, m, _ in HELD_SET]
+    held = [out_dir / held_name(c, m) for c, m, _, _ in HELD_SET]
     for path in held:
         check_output_path(path, force=force)
     files = []
@@ -248,9 +252,9 @@ def write_examples(params: PlantParams, out_dir: Path, *, force: bool = False) -
         summary = write_sliding_experiment(params.with_load(payload_kg=payload), settings, path,
                                            seed=seed, force=force, plot=False)
         files += summary["files"]
-    for (creep, payload, seed), path in zip(HELD_SET, held):
-        summary = write_held_experiment(params.with_load(payload_kg=payload),
-                                        HeldSettings(creep_rate_m_per_s=creep), path, seed=seed,
-                                        force=force, plot=False)
+    for (creep, payload, amplitude, seed), path in zip(HELD_SET, held):
+        settings = HeldSettings(creep_rate_m_per_s=creep, command_amplitude_V=amplitude)
+        summary = write_held_experiment(params.with_load(payload_kg=payload), settings, path,
+                                        seed=seed, force=force, plot=False)
         files += summary["files"]
     return files

@@ -156,10 +156,8 @@ def test_cli_held_experiment_then_closed_loop_identification(cli, tmp_path):
 # ARX, tf and ss pass too (measured: resonance -0.0 / +0.4 / +0.0 %, damping +1.8 / -0.3 /
 # -1.5 %, gain -4.2 / -4.2 / -4.6 %) but take 5-20 s of fits each; the record-by-record test
 # above covers them. OE is the farthest in damping and gain.
-# At 300 kg (measured, resonance / damping / gain): ARX +0.1 / +22.7 / -2.7 %, tf +0.5 / +17.3 /
-# +1.6 %, ss +0.1 / +16.6 / -2.2 %, FRF -0.2 / +8.7 / +2.2 %; OE +0.2 / +36.6 / +5.4 %, outside
-# the damping band: its records' own models are within 11 % of their operating points (below),
-# and the extrapolation to the centred valve spreads that over the whole opening range.
+# At 300 kg (measured, resonance / damping / gain): OE +0.2 / +10.7 / -2.4 %, ARX +0.2 / +16.9 /
+# -3.0 %, tf +0.4 / +15.8 / -1.0 %, ss +0.1 / +12.2 / -4.0 %, FRF +0.0 / +2.3 / -4.7 %.
 @pytest.mark.parametrize("structure, payload", [("oe", 0), ("frf", 0), ("ss", 300)])
 def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, structure, payload):
     files = sorted(DATA.glob(f"held_*_payload{payload}kg.csv"))
@@ -186,8 +184,9 @@ def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, s
                                   "held_retract_20mm_per_s_payload300kg"])
 def test_oe_of_a_bundled_300kg_record_at_its_operating_point(name):
     # Each record's own OE model against the plant linearised where the record was taken: the
-    # bands of a model to design from (measured: resonance -0.3 / +0.6 %, damping +10.8 /
-    # -11.3 %, the farthest two of the four records).
+    # bands of a model to design from (measured: resonance -0.3 / +0.5 %, damping +10.8 /
+    # -3.9 %, gain -7.4 / +3.0 %). The 24 mm/s extending record's OE model reads the gain
+    # 13.2 % low, outside the band (the README says so); its tf model is within 2.7 %.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         report = identify_closed_loop([read_stand_csv(DATA / f"{name}.csv")], structure="oe",
