@@ -23,12 +23,17 @@ __all__ = ["jsonable", "dumps"]
 
 def jsonable(obj: Any) -> Any:
     """``obj`` as plain JSON types (dict, list, str, int, float, bool, None)."""
+    kind = type(obj)
+    if kind is float:                  # the common case first: traces are long lists of them
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, bool) or obj is None or isinstance(obj, str):
         return obj
     # numpy's types are looked up only when numpy is loaded: no numpy object exists
     # otherwise, and `tlw kinematics --json` starts without importing numpy.
     np = sys.modules.get("numpy")
     if np is not None and isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "iub" or (obj.dtype.kind == "f" and np.isfinite(obj).all()):
+            return obj.tolist()        # plain numbers already, converted in C
         obj = obj.tolist()
     elif np is not None and isinstance(obj, np.generic):
         obj = obj.item()
@@ -42,7 +47,7 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, Mapping):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
+        return [v if type(v) is float and math.isfinite(v) else jsonable(v) for v in obj]
     if isinstance(obj, PurePath):
         return str(obj)
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")
