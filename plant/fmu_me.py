@@ -49,7 +49,9 @@ def cvode_available() -> bool:
     """Whether fmpy's SUNDIALS (CVode) libraries load on this platform."""
     try:
         import fmpy.sundials  # noqa: F401  (loads the SUNDIALS libraries, checks their version)
-    except Exception:                  # missing binaries or a wrong SUNDIALS version
+    except Exception:
+        # Missing binaries raise OSError or ImportError; a wrong SUNDIALS version raises
+        # fmpy's bare Exception, so nothing narrower catches all three.
         return False
     return True
 

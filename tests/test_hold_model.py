@@ -5,7 +5,6 @@ import json
 from pathlib import Path
 
 import control
-import numpy as np
 import pytest
 
 from tlw.design.plant_model import design_model_from_plant

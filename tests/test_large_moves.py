@@ -7,8 +7,6 @@ including an end-stop contact where there is one (the LQR design, which has no s
 limits, runs into the stop on the 0.55 m step). Every run is seeded (noise seed 0).
 """
 
-import numpy as np
-import pandas as pd
 import pytest
 
 from tlw.design.base import DesignError
