@@ -19,7 +19,7 @@ from tlw.plant.params import load_params
 from tlw.plant.standdata import read_stand_csv
 
 from conftest import recipe
-from test_hold_model import _holding_truth
+from test_hold_model import _holding_truth, assert_holds_the_centred_valve
 from test_small_signal import _truth, assert_recovers_the_operating_point
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -168,15 +168,10 @@ def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, s
                          *options, "--out", tmp_path / "hold.json", "--json")
     assert code == 0, err
     figures = json.loads(out)["figures"]
-    m, truth = figures["model"], _holding_truth(payload)
     # What test_hold_model.py compares the sliding records' extrapolation against, with the
     # bands of a model to design from: resonance 5 %, damping 30 %, gain 10 % (measured:
     # OE +0.0 %, -8.7 %, -9.4 %; FRF at 100 Hz +0.4 %, +14 %, -3.8 %).
-    assert m["resonance_rad_per_s"] == pytest.approx(truth["resonance_rad_per_s"], rel=0.05)
-    assert m["damping"] == pytest.approx(truth["damping"], rel=0.30)
-    w = m["low_frequency_rad_per_s"]
-    assert m["low_frequency_gain_m_per_V"] == pytest.approx(
-        truth["low_frequency_gain_m_per_V"] * truth["low_frequency_rad_per_s"] / w, rel=0.10)
+    assert_holds_the_centred_valve(figures["model"], payload)
     assert figures["closed_loop"]["method"] == "two-stage" and figures["dead_zone"] == "outside"
 
 

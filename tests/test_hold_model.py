@@ -28,6 +28,18 @@ def _holding_truth(payload_kg: float) -> dict:
     return model_summary(LinearModel("tf", control.tf(dm.sys_c), 0.01, ("command_V",), ("stroke_m",)))
 
 
+def assert_holds_the_centred_valve(m: dict, payload_kg: float, gain_rel: float = 0.10) -> None:
+    """A centred-valve model's summary ``m`` against the plant's linearisation there: the
+    acceptance bands of a model to design from (resonance 5 %, damping 30 %, gain ``gain_rel``,
+    compared at the model's own low frequency)."""
+    truth = _holding_truth(payload_kg)
+    assert m["resonance_rad_per_s"] == pytest.approx(truth["resonance_rad_per_s"], rel=0.05)
+    assert m["damping"] == pytest.approx(truth["damping"], rel=0.30)
+    w = m["low_frequency_rad_per_s"]
+    assert m["low_frequency_gain_m_per_V"] == pytest.approx(
+        truth["low_frequency_gain_m_per_V"] * truth["low_frequency_rad_per_s"] / w, rel=gain_rel)
+
+
 @pytest.mark.parametrize("structure, payload", [(s, 0) for s in STRUCTURES] + [("ss", 300)])
 def test_the_centred_valve_from_sliding_records(cli, tmp_path, structure, payload):
     files = sorted(DATA.glob(f"sliding_*_payload{payload}kg.csv"))
@@ -36,15 +48,10 @@ def test_the_centred_valve_from_sliding_records(cli, tmp_path, structure, payloa
                          *recipe(structure), "--out", tmp_path / "hold.json", "--json")
     assert code == 0, err
     figures = json.loads(out)["figures"]
-    m, truth = figures["model"], _holding_truth(payload)
-    # The acceptance bands of a model to design from: resonance 5 %, damping 30 %, gain 10 %;
-    # 15 % for OE (its models of the 0.2 V records read the gain low: 12.4 % at the centred valve;
-    # measured).
-    assert m["resonance_rad_per_s"] == pytest.approx(truth["resonance_rad_per_s"], rel=0.05)
-    assert m["damping"] == pytest.approx(truth["damping"], rel=0.30)
-    w = m["low_frequency_rad_per_s"]
-    assert m["low_frequency_gain_m_per_V"] == pytest.approx(
-        truth["low_frequency_gain_m_per_V"] * truth["low_frequency_rad_per_s"] / w, rel=0.15 if structure == "oe" else 0.10)
+    truth = _holding_truth(payload)
+    # The acceptance bands; the gain's 15 % for OE (its models of the 0.2 V records read the
+    # gain low: 12.4 % at the centred valve; measured).
+    assert_holds_the_centred_valve(figures["model"], payload, 0.15 if structure == "oe" else 0.10)
     # The sliding records' own damping is 1.4-2.5x the centred valve's: the reason for all this.
     sliding = [r["model"]["damping"] for r in figures["records"]]
     assert min(sliding) > 1.3 * truth["damping"]
