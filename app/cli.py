@@ -178,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", type=float, default=0.7, metavar="F", help="estimation fraction (default 0.7)")
     p.add_argument("--inputs", default="command_V", help="input columns, comma-separated")
     p.add_argument("--outputs", default="stroke_m", help="output columns, comma-separated")
-    p.add_argument("--integrator", action="store_true", help="tf/frf: fix a pole at s = 0")
+    p.add_argument("--integrator", action="store_true", help="oe/tf/frf: fix a pole at s = 0 (z = 1)")
     p.add_argument("--delay", type=_delay_option, default=0.0, metavar="T",
                    help="tf/frf: input delay [s] (default 0), or 'auto' to estimate the dead time from the data")
     p.add_argument("--feedthrough", action=argparse.BooleanOptionalAction, default=True,
@@ -392,7 +392,8 @@ def _held_experiment(args, params, f_min: float, f_max: float) -> None:
                          f"{op['stroke_m']:.4g} m (valve at {op['command_bias_V']:+.3g} V), multisine "
                          f"{exc['amplitude_' + exc['unit']]:g} {exc['unit']} on the {exc['at']}, {exc['f_min_Hz']:g}-"
                          f"{exc['f_max_Hz']:g} Hz, period {exc['period_s']:g} s; piston stuck "
-                         f"{100 * summary['stuck_fraction']:.0f} % of the record; payload {op['payload_kg']:g} kg")
+                         f"{100 * summary['stuck_fraction']:.0f} % of the record; payload {op['payload_kg']:g} kg"
+                         + "".join(f"\n  warning: {w}" for w in summary["warnings"]))
 
 
 def _cmd_linearise(args) -> None:

@@ -40,7 +40,7 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 # hydraulic resonance; time-domain fits at 100 Hz)
 STRUCTURES = {
     "arx": {"order": "4,4,1", "decimate": 10},
-    "oe": {"order": "3,4,1", "decimate": 10},
+    "oe": {"order": "3,4,1", "integrator": True, "decimate": 10},
     "tf": {"order": "3,1", "integrator": True, "decimate": 10},
     "ss": {"order": "4", "decimate": 10, "feedthrough": False},
     "frf": {"order": "3,0", "integrator": True},

@@ -51,6 +51,7 @@ from typing import Sequence
 
 import numpy as np
 
+from tlw.plant.held_experiment import excitation_warning
 from tlw.plant.standdata import StandData
 
 from .experiment import Experiment, IdentificationError
@@ -162,6 +163,18 @@ def _experiment(data: StandData, u: np.ndarray, name: str) -> Experiment:
                                   name=name, metadata=meta)
 
 
+def _excitation_warnings(records: Sequence[StandData]) -> list[str]:
+    """A record's multisine too small against the DAC's step (its rounding biases the gain)."""
+    out = []
+    for data in records:
+        quantum = ((data.metadata.get("parameters") or {}).get("stand") or {}).get("command_quantum_V")
+        if quantum:
+            coarse = excitation_warning(data.metadata["small_signal"], float(quantum))
+            if coarse:
+                out.append(f"{data.source or 'record'}: {coarse}")
+    return out
+
+
 def identify_closed_loop(records: Sequence[StandData], *, structure: str,
                          order: tuple[int, ...] | None = None, method: str = "two-stage",
                          integrator: bool = False, decimate: int = 10, split: float = 0.7,
@@ -227,5 +240,6 @@ def identify_closed_loop(records: Sequence[StandData], *, structure: str,
                 "closed_loop": {"method": method, "stage_one": stages}}
     model = dataclasses.replace(report.model, settings=settings)
     figures = {**report.figures, "dead_zone": "outside",
-               "closed_loop": {"method": method, "stage_one": stages}}
+               "closed_loop": {"method": method, "stage_one": stages},
+               "warnings": [*report.figures["warnings"], *_excitation_warnings(records)]}
     return dataclasses.replace(report, model=model, figures=figures)

@@ -60,7 +60,11 @@ def system_from_parameters(model: LinearModel, theta) -> control.LTI:
             raise IdentificationError("draws: expected a single-input ARX model")
         return _polynomial_system(model, theta, int(s["na"]), int(nb[0]), int(nk[0]), False)
     if model.kind == "oe":
-        return _polynomial_system(model, theta, int(s["nf"]), int(s["nb"]), int(s["nk"]), True)
+        nb, nf = int(s["nb"]), int(s["nf"])
+        if s.get("integrator"):         # theta carries F0 = F / (1 - q^-1)
+            f = np.convolve(np.concatenate([[1.0], theta[nb:]]), [1.0, -1.0])[1:]
+            theta = np.concatenate([theta[:nb], f])
+        return _polynomial_system(model, theta, nf, nb, int(s["nk"]), True)
     if model.kind == "tf":
         m = int(s["n_zeros"])
         den = np.concatenate([[1.0], theta[m + 1:]])

@@ -22,6 +22,15 @@ the unit circle, and, as a guard against local minima, from the latter with its 
 inwards; the best optimum wins. An optimum with poles outside the unit circle is reported
 (``stable_`` False and an :class:`IdentificationWarning`).
 
+With ``integrator=True`` one root of ``F`` is fixed at z = 1, ``F(q) = (1 - q^-1) F0(q)``
+(a plant that integrates, as a cylinder's stroke does): ``nf`` still counts every pole, the
+estimated ``f_i`` are the ``nf - 1`` coefficients of ``F0``, and since ``(1 - q^-1) / F =
+1 / F0`` their Jacobian columns are ``-q^-i yhat / F0``. The starts come from the same
+estimators applied to the differenced output ``(1 - q^-1) y``. A free ``F`` places the
+integrating root where the record's drift puts it, often just outside the unit circle, and
+trades it against the gain; fixed, the low-frequency gain is the velocity gain the data
+support.
+
 Initial conditions: ``initial="estimate"`` (default) adds, per experiment, the free response
 ``C(q) / F(q) delta(t)`` with ``deg C = max(nf, nk + nb - 1) - 1``, which spans every initial
 state of the filter (it also absorbs a constant output offset when ``F`` has a root at 1);
@@ -207,6 +216,8 @@ class OutputError:
         Number of ``f`` coefficients (poles), >= 0.
     nk : int
         Input delay [samples], >= 0.
+    integrator : bool
+        Fix one pole at z = 1 (``nf >= 1``; it counts in ``nf``).
     initial : "estimate" or "zero"
         Initial conditions: estimated per experiment, or zero with the first ``discard``
         samples left out of the criterion.
@@ -226,7 +237,8 @@ class OutputError:
     ----------
     model_ : LinearModel
         ``kind="oe"``, ``sys`` a discrete ``control.TransferFunction`` (dt = the data's), ``K``
-        None, ``parameters [b_1 .. b_nb, f_1 .. f_nf]`` named ``b1 .. f1 ..``, ``covariance``
+        None, ``parameters [b_1 .. b_nb, f_1 .. f_nf]`` named ``b1 .. f1 ..`` (with the
+        integrator the ``nf - 1`` coefficients of ``F0``), ``covariance``
         ``sigma^2 (J^T J)^-1`` at the optimum (the block of the model parameters, initial
         conditions marginalised), ``noise_variance`` ``sigma^2 = SSE / (N - d)``.
     loss_ : float
@@ -246,12 +258,13 @@ class OutputError:
         Coefficients of ``C(q)`` per experiment (empty with ``initial="zero"``).
     """
 
-    def __init__(self, nb: int, nf: int, nk: int = 1, *, initial: str = "estimate",
+    def __init__(self, nb: int, nf: int, nk: int = 1, *, integrator: bool = False, initial: str = "estimate",
                  discard: int | None = None, method: str = "lm", n_starts: int = 3,
                  max_iterations: int = 400, tolerance: float = 1e-10):
         self.nb = nb
         self.nf = nf
         self.nk = nk
+        self.integrator = integrator
         self.initial = initial
         self.discard = discard
         self.method = method
@@ -262,6 +275,10 @@ class OutputError:
     # ------------------------------------------------------------------ settings
     def _settings(self):
         nb, nf, nk = _int("nb", self.nb, 1), _int("nf", self.nf, 0), _int("nk", self.nk, 0)
+        if not isinstance(self.integrator, (bool, np.bool_)):
+            raise IdentificationError(f"integrator: expected True or False, got {self.integrator!r}")
+        if self.integrator and nf < 1:
+            raise IdentificationError("nf: expected >= 1 with the integrator (it is one of the nf poles), got 0")
         if self.initial not in _INITIAL:
             raise IdentificationError(f"initial: expected one of {list(_INITIAL)}, got {self.initial!r}")
         if self.method not in _METHODS:
@@ -281,10 +298,15 @@ class OutputError:
         return nb, nf, nk, lag, discard, n_starts, tol
 
     # ------------------------------------------------------------------ model pieces
+    def _denominator(self, f_free):
+        """F(q) from its free coefficients: ``[1, f]``, times ``1 - q^-1`` with the integrator."""
+        den = np.concatenate([[1.0], f_free])
+        return np.convolve(den, [1.0, -1.0]) if self._fixed else den
+
     def _simulate(self, theta, u, c):
         nb, nf, nk = self._orders
         num = np.concatenate([np.zeros(nk), theta[:nb]])
-        den = np.concatenate([[1.0], theta[nb:nb + nf]])
+        den = self._denominator(theta[nb:])
         y = lfilter(num, den, u)
         if c.size:
             impulse = np.zeros(u.size)
@@ -315,8 +337,9 @@ class OutputError:
         n_exp = len(self._data)
         for j, ((u, y, _), c) in enumerate(zip(self._data, cs)):
             yhat, den = self._simulate(theta, u, c)
+            free_den = np.concatenate([[1.0], theta[nb:]])          # F0 (F without the integrator)
             cols = [lagged_columns(lfilter([1.0], den, u), range(nk, nk + nb)),
-                    -lagged_columns(lfilter([1.0], den, yhat), range(1, nf + 1))]
+                    -lagged_columns(lfilter([1.0], free_den, yhat), range(1, nf - self._fixed + 1))]
             ic = np.zeros((u.size, self._n_ic * n_exp))
             if self._n_ic:
                 impulse = np.zeros(u.size)
@@ -340,24 +363,27 @@ class OutputError:
         return np.concatenate(cs)
 
     def _b_for(self, f):
-        """Least-squares B(q) for the fixed denominator F(q)."""
+        """Least-squares B(q) for the denominator of free coefficients ``f``."""
         nb, _, nk = self._orders
-        den = np.concatenate([[1.0], f])
+        den = self._denominator(f)
         phi = np.vstack([lagged_columns(lfilter([1.0], den, u), range(nk, nk + nb)) for u, _, _ in self._data])
         return _ls(phi, np.concatenate([y for _, y, _ in self._data]))
 
     def _starts(self, exps, n_starts):
         nb, nf, nk = self._orders
-        arx, sm = steiglitz_mcbride(exps, nb, nf, nk)
+        n_free = nf - self._fixed
+        if self._fixed:     # F0 y_diff = B u, y_diff = (1 - q^-1) y
+            exps = [e.replace(y=np.diff(e.y, axis=0, prepend=e.y[:1])) for e in exps]
+        arx, sm = steiglitz_mcbride(exps, nb, n_free, nk)
         starts = [sm, arx]
         for rho in _SHRINK:
-            f = sm[1] * rho ** np.arange(1, nf + 1)           # F(q / rho): radii times rho
+            f = sm[1] * rho ** np.arange(1, n_free + 1)       # F(q / rho): radii times rho
             starts.append((self._b_for(f), f))
         starts = [np.concatenate(s) for s in starts[:n_starts]]
         # Always also the poles of a subspace fit of order nf (non-iterative, so free of the
         # local minima above): on lightly damped integrating axes the Steiglitz-McBride start
         # can land in a basin without the resonance (measured on sliding records at 300 kg).
-        f = subspace_denominator(exps, nf)
+        f = subspace_denominator(exps, n_free)
         if f is not None:
             starts.append(np.concatenate([self._b_for(f), f]))
         return starts
@@ -370,7 +396,8 @@ class OutputError:
         nb, nf, nk, lag, discard, n_starts, tol = self._settings()
         exps = siso_experiments(experiments, "OutputError")
         self._orders = (nb, nf, nk)
-        self._n_model = nb + nf
+        self._fixed = int(bool(self.integrator))
+        self._n_model = nb + nf - self._fixed
         self._n_ic = lag if self.initial == "estimate" else 0
         self._discard = discard
         self._data = [(e.u[:, 0], e.y[:, 0], float(np.max(np.abs(e.y)) + 1e-300)) for e in exps]
@@ -390,7 +417,7 @@ class OutputError:
                     best = res
             self._finish(exps, best, n_used, d)
         finally:
-            for attr in ("_data", "_orders", "_n_model", "_n_ic", "_discard"):
+            for attr in ("_data", "_orders", "_fixed", "_n_model", "_n_ic", "_discard"):
                 delattr(self, attr)
         return self
 
@@ -405,16 +432,17 @@ class OutputError:
         scale[scale == 0] = 1.0
         cov = sigma2 * np.linalg.pinv((jac / scale).T @ (jac / scale), rcond=1e-13) / np.outer(scale, scale)
         theta = x[:self._n_model]
-        b, f = theta[:nb], theta[nb:]
+        b, f_full = theta[:nb], self._denominator(theta[nb:])[1:]
         length = max(nk + nb, nf + 1)
         num = np.zeros(length)
         num[nk:nk + nb] = b
         den = np.zeros(length)
         den[0] = 1.0
-        den[1:nf + 1] = f
+        den[1:nf + 1] = f_full
         dt = exps[0].dt_s
         sys = control.tf(num, den, dt, inputs=list(exps[0].input_names), outputs=list(exps[0].output_names))
-        poles = np.roots(np.concatenate([[1.0], f])) if nf else np.zeros(0)
+        # stable_: the estimated poles (the fixed integrator is not the optimiser's)
+        poles = np.roots(np.concatenate([[1.0], theta[nb:]])) if nf > self._fixed else np.zeros(0)
         self.stable_ = bool(np.all(np.abs(poles) < 1.0))
         if not self.stable_:
             warnings.warn(f"OutputError: the optimum has poles outside the unit circle "
@@ -431,11 +459,11 @@ class OutputError:
         spread = np.linalg.norm(y_all - y_all.mean())
         self.fit_percent_ = 100.0 * (1.0 - math.sqrt(sse) / spread) if spread > 0 else math.nan
         self.initial_conditions_ = list(self._unpack(x, len(exps))[1]) if self._n_ic else []
-        names = tuple(f"b{i}" for i in range(1, nb + 1)) + tuple(f"f{i}" for i in range(1, nf + 1))
+        names = tuple(f"b{i}" for i in range(1, nb + 1)) + tuple(f"f{i}" for i in range(1, nf - self._fixed + 1))
         m = self._n_model
         self.model_ = LinearModel(
             kind="oe", sys=sys, dt_s=dt, input_names=exps[0].input_names,
             output_names=exps[0].output_names, K=None, parameters=theta, parameter_names=names,
             covariance=cov[:m, :m], noise_variance=np.array([sigma2]),
-            settings=dict(nb=nb, nf=nf, nk=nk, initial=self.initial, discard=self._discard,
+            settings=dict(nb=nb, nf=nf, nk=nk, integrator=bool(self._fixed), initial=self.initial, discard=self._discard,
                           method=self.method, n_starts=self.n_starts, fit_mode="simulation"))

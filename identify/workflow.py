@@ -107,12 +107,15 @@ def _center(exps: Sequence[Experiment], offsets_u: np.ndarray, offsets_y: np.nda
 
 def _linear_estimator(structure: str, order: tuple[int, ...], integrator: bool,
                       delay_s: float = 0.0, feedthrough: bool = True):
+    if integrator and structure in ("arx", "ss"):
+        raise IdentificationError(f"integrator: the {structure} structure places every pole freely; "
+                                  f"--integrator goes with oe, tf and frf")
     if structure == "arx":
         from .arx import ARX
         return ARX(*order)
     if structure == "oe":
         from .oe import OutputError
-        return OutputError(*order)
+        return OutputError(*order, integrator=integrator)
     if structure == "tf":
         from .tfest import TransferFunctionEstimator
         return TransferFunctionEstimator(order[0], order[1], integrator=integrator,

@@ -37,8 +37,8 @@ centred valve by the extrapolation of :mod:`tlw.identify.hold` (``tlw identify -
 --hold``), as the sliding records do.
 
 **Where the excitation enters.** Both identify alike on the default record (measured, two-stage
-OE at the record's operating point: resonance -0.3 % / -0.2 %, damping +0.8 % / -0.2 %, gain
-+1.3 % / +1.8 % with 5 mV on the command / 3 mm on the reference). The command is the default:
+OE 3,4,1 with its integrator at the record's operating point: resonance -0.3 % / -0.3 %,
+damping +2.6 % / +2.2 %, gain +0.6 % / +0.9 % with 5 mV on the command / 3 mm on the reference). The command is the default:
 its amplitude is set directly against the DAC's 4.9 mV step and the creep's speed margin,
 whatever the gain, whereas a reference excitation reaches the valve scaled by ``Kp``.
 
@@ -71,8 +71,8 @@ from .signals import multisine
 from .simulate import DEFAULT_RTOL, SimulationResult
 from .standdata import StandData
 
-__all__ = ["HeldSettings", "held_experiment", "loop_gain", "EXCITATION_POINTS",
-           "MIN_SPEED_FRACTION", "SERVO_COMMAND", "REFERENCE"]
+__all__ = ["HeldSettings", "held_experiment", "loop_gain", "excitation_warning", "EXCITATION_POINTS",
+           "MIN_SPEED_FRACTION", "MIN_DAC_STEPS", "SERVO_COMMAND", "REFERENCE"]
 
 #: Where the multisine enters: added to the reference [m] or to the servo command [V].
 EXCITATION_POINTS = ("reference", "command")
@@ -80,6 +80,10 @@ EXCITATION_POINTS = ("reference", "command")
 MIN_SPEED_FRACTION = 0.25
 #: Recorded extra columns: the loop's command before the inverse dead zone and the DAC, and
 #: the reference.
+#: Smallest multisine peak at the valve, in steps of the command's DAC: at one step the DAC's
+#: rounding is of the excitation's own size (measured on a 300 kg retracting record, two-stage
+#: tf: the gain 17 % low at 5 mV, +2.9 % at 10 mV, -1.9 % at 20 mV; at 0 kg 5 mV is within 1 %).
+MIN_DAC_STEPS = 2.0
 SERVO_COMMAND = "servo_command_V"
 REFERENCE = "reference_m"
 _EXCITATION_COLUMN = {"reference": "excitation_m", "command": "excitation_V"}
@@ -212,6 +216,21 @@ def _creep_command(params: PlantParams, stroke: float, rate: float) -> float:
     if np.sign(excess(hi)) != sign:
         raise ParameterError(f"creep_rate_m_per_s: {rate} m/s needs more than 1 V beyond the dead zone")
     return float(brentq(excess, sign * (dz + 1e-6), hi, xtol=1e-9))
+
+
+def excitation_warning(small_signal, command_quantum_V: float) -> str | None:
+    """A one-line warning when a held record's multisine reaches the valve with a peak under
+    :data:`MIN_DAC_STEPS` steps of the DAC (``small_signal``: the record's
+    ``metadata["small_signal"]``; ``command_quantum_V``: the DAC's step [V]); else None."""
+    exc, loop = small_signal["excitation"], small_signal["loop"]
+    peak_V = exc["amplitude_V"] if exc["at"] == "command" else loop["kp_V_per_m"] * exc["amplitude_m"]
+    steps = peak_V / command_quantum_V
+    if steps >= MIN_DAC_STEPS:
+        return None
+    return (f"the multisine reaches the valve with a {peak_V * 1e3:.3g} mV peak, {steps:.1f} steps of the "
+            f"{command_quantum_V * 1e3:.3g} mV DAC: its rounding is of the excitation's size and can bias "
+            f"the gain; confirm the gain on a record at {MIN_DAC_STEPS:g} steps or more (a faster creep "
+            f"leaves room for a larger multisine)")
 
 
 def held_experiment(params: PlantParams, settings: HeldSettings = HeldSettings(), *,

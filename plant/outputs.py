@@ -172,7 +172,7 @@ def write_held_experiment(params: PlantParams, settings, csv_path: Path, *, seed
     (:func:`~tlw.plant.held_experiment.held_experiment` of ``params`` with ``settings``,
     ``seed`` and ``noise``); write its stand-data CSV ``csv_path`` and, with ``plot``, a plot
     beside it; existing files are replaced only with ``force``."""
-    from .held_experiment import held_experiment
+    from .held_experiment import excitation_warning, held_experiment
     csv_path, png_path = _record_paths(csv_path, plot, force)
     duration_s = float(settings.period_s) * (int(settings.periods) + 1)   # with the run-in
     check_samples(duration_s, params.stand.sample_rate_Hz, error=SignalError, where="--period/--periods")
@@ -186,7 +186,8 @@ def write_held_experiment(params: PlantParams, settings, csv_path: Path, *, seed
     return {"signal": "held multisine", "seed": seed, "samples": int(len(data.frame)),
             "operating_point": op, "loop": loop, "excitation": small["excitation"],
             "stuck_fraction": small["stuck_fraction"], "stroke_min_m": float(stroke.min()),
-            "stroke_max_m": float(stroke.max()), "files": files}
+            "stroke_max_m": float(stroke.max()), "files": files,
+            "warnings": [w for w in [excitation_warning(small, params.stand.command_quantum_V)] if w]}
 
 
 # The bundled small-signal experiments: sliding about mid-stroke, extending and retracting, at

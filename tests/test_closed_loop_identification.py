@@ -14,7 +14,7 @@ from tlw.identify.closed_loop import identify_closed_loop, stage_one
 from tlw.identify.experiment import Experiment
 from tlw.identify.oe import OutputError
 from tlw.plant.errors import ParameterError
-from tlw.plant.held_experiment import HeldSettings, held_experiment
+from tlw.plant.held_experiment import MIN_DAC_STEPS, HeldSettings, excitation_warning, held_experiment
 from tlw.plant.params import load_params
 from tlw.plant.standdata import read_stand_csv
 
@@ -24,7 +24,7 @@ from test_small_signal import _truth, assert_recovers_the_operating_point
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 # structure -> (order, options) of the small-signal recipes (identified_designs.STRUCTURES)
-RECIPES = {"oe": ((3, 4, 1), {}), "arx": ((4, 4, 1), {}), "tf": ((3, 1), {"integrator": True}),
+RECIPES = {"oe": ((3, 4, 1), {"integrator": True}), "arx": ((4, 4, 1), {}), "tf": ((3, 1), {"integrator": True}),
            "ss": ((4,), {"feedthrough": False}), "frf": ((3, 0), {"integrator": True})}
 
 
@@ -106,6 +106,18 @@ def test_the_direct_method_beside_the_two_stage_one(record):
     assert direct.figures["closed_loop"]["method"] == "direct"
 
 
+def test_a_multisine_under_two_dac_steps_is_flagged():
+    quantum = load_params().stand.command_quantum_V
+    small = {"excitation": {"at": "command", "amplitude_V": 0.01}, "loop": {"kp_V_per_m": 1.72}}
+    assert excitation_warning(small, quantum) is None                      # 2.05 steps
+    small["excitation"]["amplitude_V"] = 0.009
+    assert "9 mV peak, 1.8 steps" in excitation_warning(small, quantum)
+    # On the reference the loop's gain scales it: 3 mm x 1.72 V/m = 5.2 mV at the valve.
+    small["excitation"] = {"at": "reference", "amplitude_m": 0.003}
+    assert "5.16 mV peak, 1.1 steps" in excitation_warning(small, quantum)
+    assert MIN_DAC_STEPS == 2.0
+
+
 def test_two_stage_removes_the_feedback_bias_the_direct_method_has():
     # A sampled first-order plant 0.2 / (z - 0.9) in a proportional loop (K = 2) with slowly
     # varying output noise: the direct OE estimate is pulled towards the controller's inverse,
@@ -138,12 +150,15 @@ def test_cli_held_experiment_then_closed_loop_identification(cli, tmp_path):
                             "--seed", "5", "--out", out)
     assert code == 0, err
     assert "held by Kp" in stdout and "creeping +12.0 mm/s" in stdout
+    # The default 5 mV is one step of the 12-bit DAC: said, since it can bias the gain.
+    assert "warning: the multisine reaches the valve with a 5 mV peak, 1.0 steps of the 4.88 mV DAC" in stdout
     assert read_stand_csv(out).metadata["small_signal"]["excitation"]["column"] == "excitation_V"
     code, stdout, err = cli("identify", out, "--closed-loop", "--model", "oe", "--order", "3,4,1",
                             "--decimate", "10", "--out", tmp_path / "m.json", "--json")
     assert code == 0, err
     figures = json.loads(stdout)["figures"]
     assert figures["closed_loop"]["method"] == "two-stage" and figures["dead_zone"] == "outside"
+    assert any("1.0 steps of the 4.88 mV DAC" in w for w in figures["warnings"])
     wn, zeta, _ = _truth(figures["operating_point"], 1.0)
     assert figures["model"]["resonance_rad_per_s"] == pytest.approx(wn, rel=0.05)
     assert figures["model"]["damping"] == pytest.approx(zeta, rel=0.30)
@@ -155,8 +170,8 @@ def test_cli_held_experiment_then_closed_loop_identification(cli, tmp_path):
 
 # ARX, tf and ss pass too (measured: resonance -0.0 / +0.4 / +0.0 %, damping +1.8 / -0.3 /
 # -1.5 %, gain -4.2 / -4.2 / -4.6 %) but take 5-20 s of fits each; the record-by-record test
-# above covers them. OE is the farthest in damping and gain.
-# At 300 kg (measured, resonance / damping / gain): OE +0.2 / +10.7 / -2.4 %, ARX +0.2 / +16.9 /
+# above covers them. OE (with its integrator) is within 1.2 % in damping and 4.8 % in gain.
+# At 300 kg (measured, resonance / damping / gain): OE +0.2 / +16.1 / -0.3 %, ARX +0.2 / +16.9 /
 # -3.0 %, tf +0.4 / +15.8 / -1.0 %, ss +0.1 / +12.2 / -4.0 %, FRF +0.0 / +2.3 / -4.7 %.
 @pytest.mark.parametrize("structure, payload", [("oe", 0), ("frf", 0), ("ss", 300)])
 def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, structure, payload):
@@ -170,22 +185,23 @@ def test_the_centred_valve_from_the_bundled_closed_loop_records(cli, tmp_path, s
     figures = json.loads(out)["figures"]
     # What test_hold_model.py compares the sliding records' extrapolation against, with the
     # bands of a model to design from: resonance 5 %, damping 30 %, gain 10 % (measured:
-    # OE +0.0 %, -8.7 %, -9.4 %; FRF at 100 Hz +0.4 %, +14 %, -3.8 %).
+    # OE +0.0 %, -1.2 %, -4.8 %; FRF at 100 Hz +0.4 %, +14 %, -3.8 %).
     assert_holds_the_centred_valve(figures["model"], payload)
     assert figures["closed_loop"]["method"] == "two-stage" and figures["dead_zone"] == "outside"
 
 
-@pytest.mark.parametrize("name", ["held_extend_12mm_per_s_payload300kg",
-                                  "held_retract_20mm_per_s_payload300kg"])
+@pytest.mark.parametrize("name", [p.stem for p in sorted(DATA.glob("held_*_payload300kg.csv"))])
 def test_oe_of_a_bundled_300kg_record_at_its_operating_point(name):
-    # Each record's own OE model against the plant linearised where the record was taken: the
-    # bands of a model to design from (measured: resonance -0.3 / +0.5 %, damping +10.8 /
-    # -3.9 %, gain -7.4 / +3.0 %). The 24 mm/s extending record's OE model reads the gain
-    # 13.2 % low, outside the band (the README says so); its tf model is within 2.7 %.
+    # Each record's own OE model (the recipe: integrator fixed) against the plant linearised
+    # where the record was taken: the bands of a model to design from (measured over the four:
+    # resonance within 1.1 %, damping within 13.2 %, gain within 3.2 %; with a free
+    # integrating pole the 24 mm/s extending record read the gain 13.2 % low).
+    order, options = RECIPES["oe"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         report = identify_closed_loop([read_stand_csv(DATA / f"{name}.csv")], structure="oe",
-                                      order=(3, 4, 1), decimate=10)
+                                      order=order, decimate=10, **options)
     m, op = report.figures["model"], report.figures["operating_point"]
-    assert op["payload_kg"] == 300.0
+    assert op["payload_kg"] == 300.0 and report.model.settings["integrator"]
     assert_recovers_the_operating_point(m, op)
+    assert min(abs(complex(*p)) for p in m["poles_rad_per_s"]) < 1e-6      # the fixed z = 1

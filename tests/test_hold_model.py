@@ -49,9 +49,9 @@ def test_the_centred_valve_from_sliding_records(cli, tmp_path, structure, payloa
     assert code == 0, err
     figures = json.loads(out)["figures"]
     truth = _holding_truth(payload)
-    # The acceptance bands; the gain's 15 % for OE (its models of the 0.2 V records read the
-    # gain low: 12.4 % at the centred valve; measured).
-    assert_holds_the_centred_valve(figures["model"], payload, 0.15 if structure == "oe" else 0.10)
+    # The acceptance bands (measured for OE with its integrator: resonance -0.3 %, damping
+    # +1.3 %, gain -5.8 %; with a free integrating pole the gain read 12.4 % low).
+    assert_holds_the_centred_valve(figures["model"], payload)
     # The sliding records' own damping is 1.4-2.5x the centred valve's: the reason for all this.
     sliding = [r["model"]["damping"] for r in figures["records"]]
     assert min(sliding) > 1.3 * truth["damping"]

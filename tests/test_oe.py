@@ -146,6 +146,52 @@ def test_oe_reports_an_unstable_optimum():
     assert est.model_.parameters[1] == pytest.approx(-1.01, abs=1e-8)  # noise-free: exact
 
 
+def _integrating_data(rng, n=800, sigma=0.0):
+    """B / ((1 - q^-1) F0) q^-1 u plus white output noise, from a non-zero initial state."""
+    den = np.convolve([1.0, *F_TRUE], [1.0, -1.0])
+    u = rng.standard_normal(n + 50)
+    y = lfilter([0.0, 0.1, 0.05], den, u)[50:] + sigma * rng.standard_normal(n)
+    return Experiment.from_arrays(u[50:], y, 0.01, input_names=("command_V",), output_names=("stroke_m",))
+
+
+def test_oe_integrator_exact_without_noise():
+    from tlw.identify.model_draws import system_from_parameters
+    exp = _integrating_data(np.random.default_rng(4))
+    est = OutputError(2, 3, 1, integrator=True).fit(exp)
+    m = est.model_
+    # nf counts the fixed pole: the two estimated f are F0's, the truth's exactly.
+    assert m.parameter_names == ("b1", "b2", "f1", "f2") and m.settings["integrator"]
+    np.testing.assert_allclose(m.parameters, [0.1, 0.05, *F_TRUE], atol=1e-8)
+    assert np.min(np.abs(m.sys.poles() - 1.0)) < 1e-12 and est.stable_ and est.converged_
+    np.testing.assert_allclose(m.simulate(exp)[:, 0], exp.y[:, 0], atol=1e-8 * np.abs(exp.y).max())
+    # The draws' rebuild of the system from the parameters is the model's own system.
+    z = np.exp(1j * np.array([0.01, 0.3, 2.0]))
+    np.testing.assert_allclose(system_from_parameters(m, m.parameters)(z), m.sys(z), rtol=1e-10)
+
+
+def test_oe_integrator_standard_errors_match_monte_carlo():
+    exp0, rng = _integrating_data(np.random.default_rng(8)), np.random.default_rng(108)
+    estimates, stds = [], []
+    for _ in range(60):
+        exp = exp0.replace(y=exp0.y + 0.05 * rng.standard_normal(exp0.y.shape))
+        est = OutputError(2, 3, 1, integrator=True).fit(exp)
+        estimates.append(est.model_.parameters)
+        stds.append(est.model_.parameter_std)
+    scatter, reported = np.std(estimates, axis=0, ddof=1), np.mean(stds, axis=0)
+    # 60 runs: the sample standard deviation is uncertain by ~9 %, so 25 % is a ~2.7-sigma band
+    # (measured over 150 runs on two inputs: ratios 0.99-1.04).
+    np.testing.assert_allclose(scatter / reported, 1.0, atol=0.25)
+    assert np.all(np.abs(np.mean(estimates, axis=0) - [0.1, 0.05, *F_TRUE]) < 3 * reported / np.sqrt(60))
+
+
+def test_integrator_only_where_a_structure_has_one():
+    from tlw.identify.workflow import identify_experiments
+    exp = _integrating_data(np.random.default_rng(0), n=300)
+    for structure in ("arx", "ss"):
+        with pytest.raises(IdentificationError, match=f"integrator: the {structure} structure places"):
+            identify_experiments([exp], [exp], structure=structure, integrator=True)
+
+
 def test_stabilise_reflects_roots():
     f = np.poly([2.0, 0.5])[1:]                          # roots 2 and 0.5
     np.testing.assert_allclose(np.sort(np.roots([1.0, *stabilise(f)])), [0.5, 0.5], atol=1e-12)
@@ -158,6 +204,8 @@ def test_stabilise_reflects_roots():
     (dict(nb=2, nf=2, initial="auto"), "initial: expected one of"),
     (dict(nb=2, nf=2, method="dogbox"), "method: expected one of"),
     (dict(nb=2, nf=2, n_starts=9), "n_starts: expected at most 4"),
+    (dict(nb=2, nf=0, integrator=True), "nf: expected >= 1 with the integrator"),
+    (dict(nb=2, nf=2, integrator="yes"), "integrator: expected True or False"),
 ])
 def test_oe_bad_settings(kwargs, match):
     with pytest.raises(IdentificationError, match=match):
