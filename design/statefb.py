@@ -56,7 +56,7 @@ __all__ = ["BRYSON", "FeedbackGains", "balance_system", "ackermann_gain", "near_
            "LinearObserver", "kalman_gain", "KalmanObserver", "StateFeedback", "default_measured",
            "MARGIN_RESERVE", "MARGIN_TARGETS", "LOAD_MASS_FACTORS", "PLACE_BANDWIDTHS_RAD_S",
            "LQR_COMMAND_SCALES_V", "LoopMargins", "loop_stability_margins", "design_margins",
-           "held_piston_radius", "margin_tuned"]
+           "held_piston_radius", "margin_tuned", "DEAD_ZONE_RAMP_V"]
 
 _N_PHYSICAL = {"none": 4, "first": 5, "second": 6}
 #: Bryson's rule (Bryson & Ho, Applied Optimal Control, 1975, sec. 5.4): the largest acceptable
@@ -76,10 +76,20 @@ STROKE_ONLY_INTEGRAL_SCALE = 0.03
 #: stroke-only weights: with this rate weight it chatters on the identified models.) Measured
 #: on the models identified at the centred valve (``python -m tlw.identified_designs``, LQR
 #: from the ARX model): 0.1 m/s (the plant's rate weight) ends in a 12 um limit cycle under
-#: a 2 kN force; 0.03 m/s settles at 1.75x the plant LQR's worst IAE, 0.01 m/s at 1.23x;
+#: a 2 kN force; 0.03 m/s settles at 1.75x the plant LQR's worst IAE, 0.01 m/s at 1.23x (1.19x
+#: through the 1 mV inverse dead-zone ramp, DEAD_ZONE_RAMP_V);
 #: 0.003 m/s misses the margin reserve.
 STROKE_ONLY_RATE_M_PER_S = 0.01
 
+#: The inverse dead zone's ramp [V]. A ramp of threshold t before the valve's dead zone w
+#: passes nothing below t w / (t + w) and has a slope of 1 + w / t from there to t, where the
+#: holding opening lies (a few mV); the default 10 mV is a 9.7 mV dead band at the hold, and
+#: the stroke-only LQRs hunted through it: 23 um peak-to-peak at 0.9 Hz with the stand's noise
+#: off, 0.5x-1.4x the mass, ARX, OE and ss alike; with 1 mV (under the DAC's 4.9 mV step)
+#: they settle within 4.3 um (``benchmarks/hold_wander.py``). The PI's 10 uV ramp (catalogue) would give the law's output a slope
+#: of 3e4 there, which turns the observers' 1e-13 V rounding (numpy against the compiled
+#: kernels) into 3e-9 V.
+DEAD_ZONE_RAMP_V = 1e-3
 #: stroke error [m], rate [m/s], pressure deviation [Pa], error integral [m s] and command [V].
 BRYSON = {"stroke_m": 1e-3, "rate_m_per_s": 0.1, "pressure_Pa": 5e6, "integral_m_s": 1e-4,
           "command_V": 10.0}
@@ -522,7 +532,8 @@ class StateFeedback(Controller):
         self.reference_gain = _place(self.A * t / t[:, None], self.B / t[:, None], p0) / t
         self.reference_poles = p0
         self.kalman = KalmanObserver(design_model, measured=self.measured, input_noise_V=input_noise_V)
-        self.dead_zone = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0)
+        self.dead_zone = DeadZoneCompensation(design_model.dead_zone_V if dead_zone else 0.0,
+                                              threshold_V=DEAD_ZONE_RAMP_V)
         self.anti_windup = bool(anti_windup)
         self._v_max = self.command_limit_V - self.dead_zone.width_V
         if self._v_max <= 0:

@@ -37,7 +37,8 @@ CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-share
 
 # Commands: the C evaluates the fastlaws kernels' expressions in the same order; numpy's dot
 # products in the Python controllers round differently (OpenBLAS), about 1e-16 relative, which
-# the observers' SI gains (pressures of 1e7 Pa) amplify to about 2e-11 V here.
+# the observers' SI gains (pressures of 1e7 Pa) amplify to about 2e-11 V here; compared
+# before the inverse dead zone, whose ramp multiplies it by its slope (_before_dead_zone).
 U_TOL_V = 1e-9
 # Closed-loop metrics: the same plant driven by commands equal to 1e-10 V.
 METRIC_RTOL = 1e-9
@@ -147,15 +148,31 @@ def _replay_c(law: CLaw, res) -> np.ndarray:
                                                       res.measured.tolist())])
 
 
+def _before_dead_zone(u: np.ndarray, dz) -> np.ndarray:
+    """The law's output before its inverse dead zone ``dz`` (a DeadZoneCompensation, None:
+    none), from the command ``u``: the ramp inside +-threshold has the slope 1 + width /
+    threshold (301 for the state feedback's 1 mV), which multiplies any rounding by it."""
+    if dz is None or dz.width_V <= 0.0:
+        return u
+    ramp = np.abs(u) < dz.threshold_V + dz.width_V
+    return np.where(ramp, u / (1.0 + dz.width_V / dz.threshold_V), u - np.copysign(dz.width_V, u))
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_commands_agree_on_recorded_scenarios(name, controllers, laws, recorded):
     law = laws[name]
     runs = recorded[name]
     assert sum(res.time_s.size for res in runs.values()) >= 10_000
+    dz = getattr(controllers[name], "dead_zone", None)
+    dz = dz if hasattr(dz, "threshold_V") else None
+    if dz is not None:                   # the helper inverts the law's own inverse dead zone
+        v = np.linspace(-0.02, 0.02, 41)
+        np.testing.assert_allclose(_before_dead_zone(np.array([dz(x) for x in v]), dz), v, atol=1e-15)
     for case, res in runs.items():
         u_py = _replay_python(controllers[name], res)
         u_c = _replay_c(law, res)
-        worst = float(np.max(np.abs(u_c - u_py)))
+        # Compared before the inverse dead zone, which is the same pure function in both.
+        worst = float(np.max(np.abs(_before_dead_zone(u_c, dz) - _before_dead_zone(u_py, dz))))
         assert worst <= U_TOL_V, f"{name}, {case}: commands differ by up to {worst:.3g} V"
         assert np.ptp(u_py) > 0.1, f"{name}, {case}: the scenario does not exercise the law"
 

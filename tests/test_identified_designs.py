@@ -2,6 +2,7 @@
 plant (the whole grid, every structure and controller with all sweeps, is
 ``python -m tlw.identified_designs``; here a few of its cells, nominal and at twice the mass)."""
 
+import dataclasses
 import warnings
 from pathlib import Path
 
@@ -9,10 +10,11 @@ import numpy as np
 import pytest
 
 from tlw.cli import main
+from tlw.design.base import DeadZoneCompensation
 from tlw.design.catalogue import build_controller
 from tlw.design.evaluate import DEFAULT_SCENARIO, evaluate_controller, judged_run
 from tlw.design.plant_model import design_model_from_file, design_model_from_plant
-from tlw.design.statefb import STROKE_ONLY_INTEGRAL_SCALE, output_rate_weight
+from tlw.design.statefb import DEAD_ZONE_RAMP_V, STROKE_ONLY_INTEGRAL_SCALE, output_rate_weight
 from tlw.design.sweeps import load_mass_variants
 from tlw.design.verification import verify_on_plant
 from tlw.identified_designs import IAE_RATIO_LIMIT, markdown_table
@@ -59,6 +61,23 @@ def test_lqr_from_the_hold_model_passes_within_the_iae_limit(hold_model):
     assert ratio <= IAE_RATIO_LIMIT, ratio
     assert np.any(output_rate_weight(hold_model) != 0.0)
     assert not np.any(output_rate_weight(design_model_from_plant(params)))
+
+
+def test_stroke_only_lqr_holds_without_the_noise_dither(hold_model):
+    """With the stand's noise off nothing dithers the hold: through the inverse dead zone's
+    1 mV ramp the stroke-only LQR settles (measured 1.1-2.5 um peak-to-peak over 0.5x-2x the
+    mass); through a 10 mV ramp, which passes nothing below 9.7 mV, it hunts (measured
+    23 um peak-to-peak at 0.9 Hz at 0.5x-1.4x, for the ARX and OE models too)."""
+    params = load_params()
+    controller = build_controller("lqr", hold_model)
+    assert controller.dead_zone.threshold_V == DEAD_ZONE_RAMP_V == 1e-3
+    quiet = dataclasses.replace(DEFAULT_SCENARIO, noise=False)
+    for factor, variant in load_mass_variants(params, (0.5, 1.0)):
+        _, verdict = judged_run(controller, variant, quiet)
+        assert verdict.status == "settled" and verdict.tail_peak_to_peak_m < 5e-6, (factor, verdict.failures)
+    controller.dead_zone = DeadZoneCompensation(controller.dead_zone.width_V, threshold_V=0.01)
+    _, verdict = judged_run(controller, params, quiet)
+    assert verdict.status == "limit_cycle" and verdict.tail_peak_to_peak_m > 15e-6, verdict.failures
 
 
 def test_stroke_only_state_feedback_has_a_reduced_integral(hold_model):
