@@ -35,14 +35,23 @@ from tlw.plant.params import load_params
 STRUCTURES = ("arx", "oe", "tf", "ss", "frf")
 
 
+def _inverse_dead_zone_attribute(ctl) -> str:
+    """The attribute that holds the law's inverse dead zone (the laws name it differently)."""
+    for name in ("dead_zone", "_dzc"):
+        if isinstance(getattr(ctl, name, None), DeadZoneCompensation):
+            return name
+    raise SystemExit(f"hold_wander: the {ctl.name} law has no inverse dead zone to read or replace")
+
+
 def wander(path: Path, controller: str, seeds: int, noise: bool, ramp_V: float | None) -> dict:
     """The tail peak-to-peak figures of ``controller`` designed from the model file ``path``
     over the mass sweep and ``seeds`` noise seeds."""
     params = load_params()
     dm = design_model_from_file(path, params)
     ctl = build_controller(controller, dm)
+    attribute = _inverse_dead_zone_attribute(ctl)
     if ramp_V is not None:
-        ctl.dead_zone = DeadZoneCompensation(ctl.dead_zone.width_V, threshold_V=ramp_V)
+        setattr(ctl, attribute, DeadZoneCompensation(getattr(ctl, attribute).width_V, threshold_V=ramp_V))
     pp, failed = [], 0
     for seed in range(seeds if noise else 1):
         scenario = dataclasses.replace(DEFAULT_SCENARIO, noise=noise, seed=seed)
@@ -54,7 +63,7 @@ def wander(path: Path, controller: str, seeds: int, noise: bool, ramp_V: float |
     return {"runs": int(um.size), "failed_runs": int(failed),
             "tail_peak_to_peak_um": {"median": float(np.nanmedian(um)), "p90": float(np.nanpercentile(um, 90)),
                                      "max": float(np.nanmax(um))},
-            "inverse_dead_zone_ramp_V": float(ctl.dead_zone.threshold_V)}
+            "inverse_dead_zone_ramp_V": float(getattr(ctl, attribute).threshold_V)}
 
 
 def main() -> None:
