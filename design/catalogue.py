@@ -54,13 +54,13 @@ def _pid(dm: DesignModel) -> Controller:
 
 def _statefb(dm: DesignModel) -> Controller:
     # Observing the pressures where the model allows, the fastest Bessel poles whose own loop
-    # (Kalman filter included) keeps the margins with reserve (design/statefb.py).
-    from .statefb import margin_tuned
+    # (Kalman filter included) keeps the margins with reserve (design/margin_tuning.py).
+    from .margin_tuning import margin_tuned
     return margin_tuned(dm, "place")
 
 
 def _lqr(dm: DesignModel) -> Controller:
-    from .statefb import margin_tuned
+    from .margin_tuning import margin_tuned
     return margin_tuned(dm, "lqr")
 
 

@@ -260,7 +260,7 @@ def test_loop_transfer_closes_to_the_designed_poles(method):
 # ---- margins of the design's own loop, the held piston, the margin-tuned family ----------
 
 def _loops():
-    from tlw.design.statefb import _law_loop, _physical_plant
+    from tlw.design.margin_tuning import _law_loop, _physical_plant
     q, r = bryson_weights(DM)
     for kwargs in (dict(method="place"), dict(method="lqr", measured=MEASURED),
                    dict(method="lqr", R=r * 1e3)):
@@ -274,7 +274,7 @@ def test_loop_stability_margins_agree_with_the_metrics_and_the_verification():
     # and verification.disk_margin (control.disk_margins' formula) against the dense-grid,
     # bisection-refined figures of the design search.
     from tlw.design.metrics import loop_margins
-    from tlw.design.statefb import loop_stability_margins
+    from tlw.design.margin_tuning import loop_stability_margins
     from tlw.design.verification import disk_margin
     for loop in _loops():
         mine, ref = loop_stability_margins(loop), loop_margins(loop)
@@ -289,7 +289,7 @@ def test_loop_stability_margins_agree_with_the_metrics_and_the_verification():
 def test_mass_scaled_margins_are_the_plant_verifications():
     # The design-side check with the moving mass halved (the model's rate row over 0.5) is the
     # plant verification's 0.5x-load-mass holding point (its own linearisation of the plant).
-    from tlw.design.statefb import design_margins
+    from tlw.design.margin_tuning import design_margins
     from tlw.design.verification import OperatingPointSpec, verify_on_plant
     c = StateFeedback(DM, method="place", measured=MEASURED)
     mine = design_margins(c, 0.5)
@@ -307,7 +307,7 @@ def test_observed_pressures_keep_the_held_piston_loop_stable():
     # Friction holding the piston is a large rate damping. Observing the stroke alone, the
     # loop around the held piston has three integrators and goes unstable above a finite
     # damping (Routh); observing the pressures it stays stable for any damping.
-    from tlw.design.statefb import held_piston_radius
+    from tlw.design.margin_tuning import held_piston_radius
     dampings = [0.0, 1e2, 1e3, 1e4, 1e5, 1e6]         # [1/s]; the plant's friction slope at rest ~1e3
     for method in ("lqr", "place"):
         both = StateFeedback(DM, method=method, measured=MEASURED)
@@ -326,8 +326,8 @@ def test_default_measured_observes_pressures_only_with_the_plants_states():
 
 @pytest.mark.parametrize("method", ["place", "lqr"])
 def test_margin_tuned_is_the_fastest_member_keeping_the_margins(method):
-    from tlw.design.statefb import (LQR_COMMAND_SCALES_V, MARGIN_RESERVE, MARGIN_TARGETS,
-                                    PLACE_BANDWIDTHS_RAD_S, design_margins, margin_tuned)
+    from tlw.design.margin_tuning import (LQR_COMMAND_SCALES_V, MARGIN_RESERVE, MARGIN_TARGETS,
+                                          PLACE_BANDWIDTHS_RAD_S, design_margins, margin_tuned)
     c = margin_tuned(DM, method)
     t = c.tuning_
     assert t["met"] and c.measured == MEASURED and c.method == method
@@ -353,7 +353,7 @@ def test_margin_tuned_is_the_fastest_member_keeping_the_margins(method):
      "targets: expected finite values"),
 ])
 def test_margin_tuned_bad_settings_raise_one_line_design_errors(kwargs, message):
-    from tlw.design.statefb import margin_tuned
+    from tlw.design.margin_tuning import margin_tuned
     with pytest.raises(DesignError, match=message) as info:
         margin_tuned(DM, **kwargs)
     assert "\n" not in str(info.value)

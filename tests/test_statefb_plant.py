@@ -49,7 +49,7 @@ def test_catalogue_lqr_settles_under_a_static_rod_force(designs, force_N):
 
 def test_stroke_only_observer_hunts_where_the_catalogue_design_settles(designs):
     # The same LQR weights observing the stroke alone: with friction holding the piston the
-    # loop is unstable (statefb.held_piston_radius), and the stroke hunts in a limit cycle
+    # loop is unstable (margin_tuning.held_piston_radius), and the stroke hunts in a limit cycle
     # about the target at 0.8x mass (measured 19 um peak-to-peak at 2.8 Hz). This is what the
     # default of observing the pressures removes.
     stroke_only = StateFeedback(DM, method="lqr")
